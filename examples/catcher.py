@@ -1,0 +1,136 @@
+"""
+Catcher with the paper's settings: online, random behaviour policy, replay memory, 3-D abstract state.
+
+Trains CRAR on ``CRAR/Catcher-v0`` (SPEC.md §2 hyperparameters: RMSprop lr 5e-4 x 0.9 every 2000 gradient steps,
+batch 32, discount 0.9, target refresh every 1000 gradient steps, β = 0.2), writes TensorBoard logs, evaluates the
+greedy policy (D = 0) and the planning policy (D = 1) during training, and at the end prints the catch rate over
+200 episodes. Results go to ``results/catcher.json``.
+
+    python examples/catcher.py            # 50k steps, the paper's setting
+    python examples/catcher.py --quick    # a minutes-long run
+"""
+
+import argparse
+import json
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_crar import CRAR
+
+
+def catch_rate(model: CRAR, n_episodes: int, depth: int, seed: int) -> float:
+    """
+    Fraction of caught balls over ``n_episodes`` deterministic episodes at planning depth ``depth``.
+
+    :param model: the trained agent
+    :param n_episodes: number of evaluation episodes
+    :param depth: planning depth D to act with (0: greedy in Q)
+    :param seed: seed of the evaluation environment
+    :return: the catch rate in [0, 1]
+    """
+    train_depth = model.planning_depth
+    model.planning_depth = depth
+    eval_env = make_vec_env("CRAR/Catcher-v0", n_envs=1, seed=seed)
+    rewards, _ = evaluate_policy(model, eval_env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
+    model.planning_depth = train_depth
+    return float(np.mean(np.asarray(rewards) > 0))
+
+
+class CatchRateCallback(BaseCallback):
+    """
+    Log the catch rate (D = 0 and D = 1) every ``eval_freq`` environment steps, to stdout and TensorBoard.
+
+    :param eval_freq: evaluation interval in environment steps
+    :param n_episodes: episodes per evaluation
+    :param history: list that receives ``(timestep, rate_d0, rate_d1)``
+    """
+
+    def __init__(self, eval_freq: int, n_episodes: int, history: list):
+        super().__init__()
+        self.eval_freq = eval_freq
+        self.n_episodes = n_episodes
+        self.history = history
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.eval_freq == 0:
+            model = self.model
+            assert isinstance(model, CRAR)
+            rates = [catch_rate(model, self.n_episodes, depth, seed=10_000 + self.n_calls) for depth in (0, 1)]
+            self.history.append((self.num_timesteps, *rates))
+            self.logger.record("eval/catch_rate_d0", rates[0])
+            self.logger.record("eval/catch_rate_d1", rates[1])
+            print(f"step {self.num_timesteps}: catch rate D=0 {rates[0]:.3f}, D=1 {rates[1]:.3f}", flush=True)
+        return True
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--timesteps", type=int, default=50_000, help="environment steps (= gradient steps)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--loss-mode", choices=["sum", "separate"], default="sum")
+    parser.add_argument("--eval-freq", type=int, default=5000, help="steps between catch-rate evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=200, help="episodes of the final evaluation")
+    parser.add_argument("--quick", action="store_true", help="a minutes-long run (3000 steps)")
+    parser.add_argument("--tensorboard-log", default="runs/catcher")
+    parser.add_argument("--output", default="results/catcher.json")
+    args = parser.parse_args()
+    if args.quick:
+        args.timesteps, args.eval_freq = 3000, 1000
+
+    th.set_num_threads(max(th.get_num_threads(), 1))
+    model = CRAR(
+        "CnnPolicy",
+        "CRAR/Catcher-v0",
+        learning_rate=5e-4,
+        lr_decay_factor=0.9,
+        lr_decay_interval=2000,
+        buffer_size=max(args.timesteps, 1000),
+        learning_starts=100,
+        batch_size=32,
+        gamma=0.9,
+        target_update_interval=1000,
+        exploration_initial_eps=1.0,  # the paper's random behaviour policy
+        exploration_final_eps=1.0,
+        loss_mode=args.loss_mode,
+        planning_depth=0,
+        policy_kwargs=dict(latent_dim=3),
+        tensorboard_log=args.tensorboard_log,
+        seed=args.seed,
+        verbose=0,
+    )
+    history: list = []
+    start = time.perf_counter()
+    model.learn(args.timesteps, callback=CatchRateCallback(args.eval_freq, 50, history), tb_log_name="CRAR")
+    train_seconds = time.perf_counter() - start
+    final = {f"catch_rate_d{d}": catch_rate(model, args.eval_episodes, d, seed=12345) for d in (0, 1)}
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    result = {
+        "command": "python examples/catcher.py" + (" --quick" if args.quick else f" --timesteps {args.timesteps}"),
+        "seed": args.seed,
+        "timesteps": args.timesteps,
+        "gradient_steps": model._n_updates,
+        "loss_mode": args.loss_mode,
+        "eval_episodes": args.eval_episodes,
+        **final,
+        "history": [{"timestep": t, "catch_rate_d0": a, "catch_rate_d1": b} for t, a, b in history],
+        "train_wall_seconds": round(train_seconds, 1),
+        "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads",
+        "commit": commit,
+    }
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.output).write_text(json.dumps(result, indent=2) + "\n")
+    print(f"greedy (D=0) catch rate over {args.eval_episodes} episodes: {final['catch_rate_d0']:.3f}")
+    print(f"planning (D=1) catch rate over {args.eval_episodes} episodes: {final['catch_rate_d1']:.3f}")
+    print(f"training wall time: {train_seconds:.0f} s for {args.timesteps} steps; results in {args.output}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,438 @@
+"""CRAR: Combined Reinforcement learning via Abstract Representations (François-Lavet et al., AAAI 2019)."""
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.utils import LinearSchedule, polyak_update
+
+from sb3_crar import losses
+from sb3_crar.planning import resolve_branching
+from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy
+
+SelfCRAR = TypeVar("SelfCRAR", bound="CRAR")
+
+#: Weight of each loss term. ``successive_pairs`` is β; ``interpretability`` is α_interpr / α (used only when
+#: ``interpretability_directions`` is given). A weight of 0 switches the term off (it is then not even computed).
+DEFAULT_LOSS_WEIGHTS: dict[str, float] = {
+    "mf": 1.0,
+    "reward": 1.0,
+    "discount": 1.0,
+    "transition": 1.0,
+    "random_pairs": 1.0,
+    "successive_pairs": 0.2,
+    "ball": 1.0,
+    "interpretability": 0.5,
+}
+
+LOSS_MODES = ("sum", "separate")
+
+
+class CRAR(OffPolicyAlgorithm):
+    """
+    Combined Reinforcement learning via Abstract Representations (CRAR).
+
+    Paper: https://arxiv.org/abs/1809.04506. An encoder maps observations to a low-dimensional abstract state on which
+    a model-free double-DQN head and a model (transition x' = x + τ(x, a), reward ρ, discount g) are learned jointly,
+    with a representation loss that keeps abstract states apart and inside the unit L∞ ball. Actions are chosen by
+    planning in the abstract space (depth ``planning_depth``, ``planning_branching`` best actions per node).
+
+    Defaults follow the paper's appendix and its reference code: RMSprop (rho 0.9, eps 1e-4), learning rate 5e-4,
+    batch 32, training discount 0.9, target refresh every 1000 gradient steps, gradient-norm clip 1.0.
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, ...)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: The learning rate, it can be a function of the current progress remaining (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: the soft update coefficient ("Polyak update", between 0 and 1), default 1 for a hard update
+    :param gamma: the training discount factor (the paper uses 0.9); the discount model learns ``gamma * (1 - done)``
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (-1: as many as environment steps)
+    :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+    :param target_update_interval: refresh the target encoder and Q network every ``target_update_interval``
+        gradient steps (gradient steps, not environment steps, so that offline training refreshes it too)
+    :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
+    :param exploration_initial_eps: initial value of random action probability
+    :param exploration_final_eps: final value of random action probability
+    :param max_grad_norm: The maximum value for the gradient clipping (if None, no clipping)
+    :param loss_weights: weight of each loss term, keys among :data:`DEFAULT_LOSS_WEIGHTS`; missing keys keep
+        their default. 0 switches a term off (e.g. ``{"mf": 1}`` with all others 0 is the DDQN baseline).
+    :param loss_mode: ``"sum"``: one optimizer step on the weighted sum of the terms (one backward pass);
+        ``"separate"``: the reference code's scheme, one optimizer per term stepped in sequence on the same batch,
+        each with learning rate ``weight * learning_rate``
+    :param distance_constant: C_d of the representation loss L_d1
+    :param interpretability_directions: optional v(a) of L_interpr: ``{action: [v_0, ..., v_{k-1}]}``; the first k
+        features of τ(e(s), a) are pushed along v(a)
+    :param lr_decay_factor: multiply the learning rate by this factor every ``lr_decay_interval`` gradient steps
+        (the paper: 0.9); applied on top of ``learning_rate``'s schedule
+    :param lr_decay_interval: number of gradient steps between two learning-rate decays
+    :param planning_depth: planning depth D used to act (0: greedy in Q); can be changed on a trained model
+    :param planning_branching: actions expanded per tree level: None (all at the root, 2 below), an int b
+        (all at the root, b below) or a list with one entry per level
+    :param stats_window_size: Window size for the rollout logging
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation (``latent_dim``,
+        ``latent_channels``, ``net_arch``, ...)
+    :param verbose: the verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run. "auto" uses the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+    }
+    exploration_schedule: Schedule
+    policy: CRARPolicy
+
+    def __init__(
+        self,
+        policy: str | type[CRARPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 5e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 32,
+        tau: float = 1.0,
+        gamma: float = 0.9,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        target_update_interval: int = 1000,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.05,
+        max_grad_norm: float | None = 1.0,
+        loss_weights: dict[str, float] | None = None,
+        loss_mode: str = "sum",
+        distance_constant: float = 5.0,
+        interpretability_directions: dict[int, list[float]] | None = None,
+        lr_decay_factor: float = 1.0,
+        lr_decay_interval: int = 2000,
+        planning_depth: int = 1,
+        planning_branching: int | list[int] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=None,  # checked below, with a clearer error
+            support_multi_env=True,
+        )
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.exploration_fraction = exploration_fraction
+        self.target_update_interval = target_update_interval
+        self.max_grad_norm = max_grad_norm
+        self.loss_weights = {**DEFAULT_LOSS_WEIGHTS, **(loss_weights or {})}
+        self.loss_mode = loss_mode
+        self.distance_constant = distance_constant
+        self.interpretability_directions = interpretability_directions
+        self.lr_decay_factor = lr_decay_factor
+        self.lr_decay_interval = lr_decay_interval
+        self._planning_depth = planning_depth
+        self._planning_branching = planning_branching
+        # "epsilon" for the epsilon-greedy exploration
+        self.exploration_rate = 0.0
+        if _init_setup_model:
+            self._validate(loss_weights)
+            self._setup_model()
+
+    def _validate(self, loss_weights: dict[str, float] | None) -> None:
+        """Check the user's settings before anything is built; every error names the parameter."""
+        if not isinstance(self.action_space, spaces.Discrete):
+            raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {self.action_space}")
+        n_actions = int(self.action_space.n)
+        resolve_branching(self._planning_branching, self._planning_depth, n_actions)
+        unknown = set(loss_weights or {}) - set(DEFAULT_LOSS_WEIGHTS)
+        if unknown:
+            raise ValueError(f"loss_weights: unknown terms {sorted(unknown)}; accepted terms are {sorted(DEFAULT_LOSS_WEIGHTS)}")
+        negative = {k: w for k, w in self.loss_weights.items() if w < 0}
+        if negative:
+            raise ValueError(f"loss_weights: weights must be >= 0, got {negative}")
+        if self.loss_mode not in LOSS_MODES:
+            raise ValueError(f"loss_mode: must be one of {LOSS_MODES}, got {self.loss_mode!r}")
+        if self.target_update_interval < 1:
+            raise ValueError(f"target_update_interval: must be >= 1 gradient step, got {self.target_update_interval}")
+        if self.lr_decay_interval < 1 or not 0 < self.lr_decay_factor <= 1:
+            raise ValueError(
+                f"lr_decay_factor/lr_decay_interval: need 0 < lr_decay_factor <= 1 and lr_decay_interval >= 1, "
+                f"got {self.lr_decay_factor} and {self.lr_decay_interval}"
+            )
+        if self.distance_constant <= 0:
+            raise ValueError(f"distance_constant: C_d must be > 0, got {self.distance_constant}")
+        if self.interpretability_directions is not None:
+            directions = self.interpretability_directions
+            if not isinstance(directions, dict) or not directions:
+                raise ValueError("interpretability_directions: expected a non-empty dict {action: direction vector}")
+            lengths = {len(v) for v in directions.values()}
+            bad_actions = [a for a in directions if not 0 <= int(a) < n_actions]
+            if len(lengths) != 1 or 0 in lengths or bad_actions:
+                raise ValueError(
+                    f"interpretability_directions: keys must be actions in [0, {n_actions}) and values vectors of one "
+                    f"common length k >= 1, got {directions}"
+                )
+
+    def _setup_model(self) -> None:
+        self.policy_kwargs.setdefault("planning_depth", self._planning_depth)
+        self.policy_kwargs.setdefault("planning_branching", self._planning_branching)
+        super()._setup_model()
+        self._create_aliases()
+        if self.interpretability_directions is not None:
+            k = len(next(iter(self.interpretability_directions.values())))
+            n_features = int(np.prod(self.policy.latent_shape))
+            if k > n_features:
+                raise ValueError(
+                    f"interpretability_directions: vectors of length {k} exceed the {n_features} abstract-state features"
+                )
+        self.exploration_schedule = LinearSchedule(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
+        )
+        self._setup_term_optimizers()
+
+    def _create_aliases(self) -> None:
+        self.encoder = self.policy.encoder
+        self.q_net = self.policy.q_net
+        self.encoder_target = self.policy.encoder_target
+        self.q_net_target = self.policy.q_net_target
+
+    def _setup_term_optimizers(self) -> None:
+        """In ``"separate"`` mode, one optimizer per active loss term (the reference code's scheme)."""
+        self.term_optimizers: dict[str, th.optim.Optimizer] = {}
+        if self.loss_mode == "separate":
+            for term in self._active_terms():
+                self.term_optimizers[term] = self.policy.optimizer_class(  # type: ignore[call-arg]
+                    self.policy.online_parameters(), lr=self.lr_schedule(1) * self.loss_weights[term], **self.policy.optimizer_kwargs
+                )
+
+    def _active_terms(self) -> list[str]:
+        terms = [t for t, w in self.loss_weights.items() if w > 0]
+        if self.interpretability_directions is None:
+            terms = [t for t in terms if t != "interpretability"]
+        return terms
+
+    # -- planning settings, changeable on a loaded model ---------------------------------------------------------------
+    @property
+    def planning_depth(self) -> int:
+        """Planning depth D used to act (0: greedy in Q)."""
+        return self._planning_depth
+
+    @planning_depth.setter
+    def planning_depth(self, depth: int) -> None:
+        self.policy.planning_depth = depth
+        self._planning_depth = self.policy_kwargs["planning_depth"] = self.policy.planning_depth
+
+    @property
+    def planning_branching(self) -> int | list[int] | None:
+        """Actions expanded per tree level."""
+        return self._planning_branching
+
+    @planning_branching.setter
+    def planning_branching(self, branching: int | list[int] | None) -> None:
+        self.policy.planning_branching = branching
+        self._planning_branching = self.policy_kwargs["planning_branching"] = self.policy.planning_branching
+
+    # -- training ----------------------------------------------------------------------------------------------------
+    def _on_step(self) -> None:
+        """Update the exploration rate; called in ``collect_rollouts()`` after each environment step."""
+        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def current_learning_rate(self) -> float:
+        """The learning rate now: the schedule's value times ``lr_decay_factor ** (n_updates // lr_decay_interval)``."""
+        decay = self.lr_decay_factor ** (self._n_updates // self.lr_decay_interval)
+        return float(self.lr_schedule(self._current_progress_remaining)) * decay
+
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        lr = self.current_learning_rate()
+        self.logger.record("train/learning_rate", lr)
+        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+        for term, optimizer in self.term_optimizers.items():
+            for group in optimizer.param_groups:
+                group["lr"] = lr * self.loss_weights[term]
+
+    def compute_losses(self, data: ReplayBufferSamples, terms: list[str] | None = None) -> dict[str, th.Tensor]:
+        """
+        Compute the loss terms of a batch with one forward pass of the encoder on s and s'.
+
+        :param data: a batch sampled from the replay buffer
+        :param terms: the terms to compute (default: every term with a non-zero weight)
+        :return: the unweighted value of each term
+        """
+        terms = self._active_terms() if terms is None else terms
+        policy = self.policy
+        actions = data.actions.long().flatten()
+        rewards = data.rewards.flatten()
+        not_done = 1.0 - data.dones.flatten()
+        gamma = data.discounts.flatten() if data.discounts is not None else self.gamma
+        discounts = gamma * not_done
+        batch = actions.shape[0]
+        x, x_next = policy.encode(th.cat([data.observations, data.next_observations])).split(batch)  # type: ignore[list-item]
+
+        out: dict[str, th.Tensor] = {}
+        if "mf" in terms:
+            with th.no_grad():
+                q_next_online = policy.q_values(x_next)
+                q_next_target = policy.q_values_target(policy.encode_target(data.next_observations))
+                target = losses.double_dqn_target(rewards, discounts, q_next_online, q_next_target)
+            q_taken = policy.q_values(x).gather(1, actions[:, None]).squeeze(1)
+            out["mf"] = losses.model_free_loss(q_taken, target)
+        if "reward" in terms:
+            out["reward"] = losses.reward_loss(policy.reward(x, actions), rewards)
+        if "discount" in terms:
+            out["discount"] = losses.discount_loss(policy.discount(x, actions), discounts)
+        if "transition" in terms or "interpretability" in terms:
+            tau = policy.transition(x, actions)
+            if "transition" in terms:
+                out["transition"] = losses.transition_loss(x, tau, x_next, not_done)
+            if "interpretability" in terms:
+                out["interpretability"] = losses.interpretability_loss(tau, actions, self._directions, self._has_direction)
+        if "random_pairs" in terms:
+            out["random_pairs"] = losses.distinct_states_loss(x, x.roll(1, dims=0), self.distance_constant)
+        if "successive_pairs" in terms:
+            out["successive_pairs"] = losses.distinct_states_loss(x, x_next, self.distance_constant)
+        if "ball" in terms:
+            out["ball"] = losses.ball_loss(x)
+        return out
+
+    @property
+    def _directions(self) -> th.Tensor:
+        assert self.interpretability_directions is not None
+        n_actions, k = int(self.action_space.n), len(next(iter(self.interpretability_directions.values())))  # type: ignore[attr-defined]
+        directions = th.zeros(n_actions, k, device=self.device)
+        for action, vector in self.interpretability_directions.items():
+            directions[int(action)] = th.as_tensor(vector, dtype=th.float32)
+        return directions
+
+    @property
+    def _has_direction(self) -> th.Tensor:
+        assert self.interpretability_directions is not None
+        mask = th.zeros(int(self.action_space.n), device=self.device)  # type: ignore[attr-defined]
+        mask[[int(a) for a in self.interpretability_directions]] = 1.0
+        return mask
+
+    def _optimizer_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+        optimizer.zero_grad()
+        loss.backward()
+        if self.max_grad_norm is not None:
+            th.nn.utils.clip_grad_norm_(list(self.policy.online_parameters()), self.max_grad_norm)
+        optimizer.step()
+
+    def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        self.policy.set_training_mode(True)
+        logged: dict[str, list[th.Tensor]] = {}
+        for _ in range(gradient_steps):
+            self._update_learning_rate(self.policy.optimizer)
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            if self.loss_mode == "sum":
+                terms = self.compute_losses(data)
+                total = th.stack([self.loss_weights[t] * v for t, v in terms.items()]).sum()
+                self._optimizer_step(self.policy.optimizer, total)
+            else:
+                terms = {}
+                for term, optimizer in self.term_optimizers.items():
+                    terms[term] = self.compute_losses(data, [term])[term]
+                    self._optimizer_step(optimizer, terms[term])
+                total = th.stack([self.loss_weights[t] * v.detach() for t, v in terms.items()]).sum()
+            for term, value in terms.items():
+                logged.setdefault(term, []).append(value.detach())
+            logged.setdefault("loss", []).append(total.detach())
+            self._n_updates += 1
+            if self._n_updates % self.target_update_interval == 0:
+                polyak_update(self.policy.online_target_sources(), self.policy.target_parameters(), self.tau)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for term, values in logged.items():
+            key = "train/loss" if term == "loss" else f"train/{term}_loss"
+            self.logger.record(key, th.stack(values).mean().item())
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        Get the action from an observation: planned (argmax of Q_plan^D), or random with probability
+        ``exploration_rate`` when not deterministic.
+
+        :param observation: the input observation
+        :param state: The last hidden states (unused, no recurrent policy)
+        :param episode_start: The last masks (unused)
+        :param deterministic: Whether or not to return deterministic actions.
+        :return: the model's action and the next hidden state
+        """
+        if not deterministic and np.random.rand() < self.exploration_rate:
+            if self.policy.is_vectorized_observation(observation):
+                n_batch = observation[next(iter(observation))].shape[0] if isinstance(observation, dict) else observation.shape[0]
+                action = np.array([self.action_space.sample() for _ in range(n_batch)])
+            else:
+                action = np.array(self.action_space.sample())
+        else:
+            action, state = self.policy.predict(observation, state, episode_start, deterministic)
+        return action, state
+
+    def learn(
+        self: SelfCRAR,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "CRAR",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfCRAR:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "encoder", "q_net", "encoder_target", "q_net_target", "term_optimizers"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer"], []

@@ -1,0 +1,136 @@
+"""
+The losses of CRAR, one function per equation of the paper (section "Learning the model").
+
+Every function takes tensors the policy has already computed (abstract states, head outputs), so one forward pass
+of a batch serves every term. Abstract states may be vectors ``(batch, n)`` or structured maps ``(batch, C, h, w)``;
+norms are taken over all the features of a sample. Each function returns a scalar (the mean over the batch).
+"""
+
+import math
+
+import torch as th
+from torch.nn import functional as F
+
+
+def double_dqn_target(
+    rewards: th.Tensor, discounts: th.Tensor, q_next_online: th.Tensor, q_next_target: th.Tensor
+) -> th.Tensor:
+    """
+    The double-DQN target::
+
+        Y = r + γ · Q(e(s'; θe⁻), argmax_a' Q(e(s'; θe), a'; θQ); θQ⁻)
+
+    :param rewards: r, shape ``(batch,)``
+    :param discounts: γ, already 0 at terminal transitions, shape ``(batch,)``
+    :param q_next_online: Q(e(s'; θe), ·; θQ), shape ``(batch, n_actions)``
+    :param q_next_target: Q(e(s'; θe⁻), ·; θQ⁻), shape ``(batch, n_actions)``
+    :return: Y, shape ``(batch,)`` (no gradient)
+    """
+    next_actions = q_next_online.argmax(dim=1, keepdim=True)
+    return (rewards + discounts * q_next_target.gather(1, next_actions).squeeze(1)).detach()
+
+
+def model_free_loss(q_taken: th.Tensor, target: th.Tensor) -> th.Tensor:
+    """
+    L_mf(θe, θQ) = (Q(e(s; θe), a; θQ) − Y)²
+
+    :param q_taken: Q(e(s), a) of the actions taken, shape ``(batch,)``
+    :param target: Y from :func:`double_dqn_target`, shape ``(batch,)``
+    :return: the mean squared TD error
+    """
+    return F.mse_loss(q_taken, target)
+
+
+def reward_loss(predicted: th.Tensor, rewards: th.Tensor) -> th.Tensor:
+    """
+    L_ρ(θe, θρ) = |r − ρ(e(s; θe), a; θρ)|²
+
+    :param predicted: ρ(e(s), a), shape ``(batch,)``
+    :param rewards: r, shape ``(batch,)``
+    :return: the mean squared error
+    """
+    return F.mse_loss(predicted, rewards)
+
+
+def discount_loss(predicted: th.Tensor, discounts: th.Tensor) -> th.Tensor:
+    """
+    L_g(θe, θg) = |γ − g(e(s; θe), a; θg)|²
+
+    :param predicted: g(e(s), a), shape ``(batch,)``
+    :param discounts: γ (0 at terminal transitions), shape ``(batch,)``
+    :return: the mean squared error
+    """
+    return F.mse_loss(predicted, discounts)
+
+
+def transition_loss(x: th.Tensor, tau: th.Tensor, x_next: th.Tensor, not_terminal: th.Tensor) -> th.Tensor:
+    """
+    L_τ(θe, θτ) = |e(s; θe) + τ(e(s; θe), a; θτ) − e(s'; θe)|², not applied when γ = 0 (terminal transitions).
+
+    The squared error is averaged over the features of a sample (as a mean squared error) and over the non-terminal
+    samples of the batch. Gradients flow into e(s') too (no stop-gradient), as in the reference implementation.
+
+    :param x: e(s), shape ``(batch, *latent)``
+    :param tau: τ(e(s), a), same shape
+    :param x_next: e(s'), same shape
+    :param not_terminal: 1 for non-terminal transitions, 0 for terminal ones, shape ``(batch,)``
+    :return: the masked mean squared error (0 when every transition is terminal)
+    """
+    error = (x + tau - x_next).flatten(1).pow(2).mean(dim=1)
+    return (error * not_terminal).sum() / not_terminal.sum().clamp(min=1.0)
+
+
+def distinct_states_loss(
+    x1: th.Tensor, x2: th.Tensor, c_d: float = 5.0, min_distance: float = 1e-3, max_distance: float = math.sqrt(10.0)
+) -> th.Tensor:
+    """
+    L_d1(θe) = exp(−C_d ‖e(s1; θe) − e(s2; θe)‖₂)
+
+    Pushes pairs of abstract states apart (an approximate entropy maximisation). With s1, s2 random states of the
+    replay memory it is L_d1; with successive states s, s' it is L'_d1 (weighted by β). The distance is clipped to
+    ``[min_distance, max_distance]`` inside the exponential, as in the reference implementation.
+
+    :param x1: e(s1), shape ``(batch, *latent)``
+    :param x2: e(s2), same shape
+    :param c_d: the constant C_d (5 in the paper)
+    :param min_distance: lower clip of the distance
+    :param max_distance: upper clip of the distance
+    :return: the mean of exp(−C_d · distance)
+    """
+    distance = (x1 - x2).flatten(1).pow(2).sum(dim=1).clamp(min=min_distance**2).sqrt()
+    return th.exp(-c_d * distance.clamp(max=max_distance)).mean()
+
+
+def ball_loss(x: th.Tensor) -> th.Tensor:
+    """
+    L_d2(θe) = max(‖e(s1; θe)‖∞² − 1, 0): keeps abstract states inside the L∞ ball of radius 1.
+
+    :param x: e(s), shape ``(batch, *latent)``
+    :return: the mean penalty
+    """
+    return F.relu(x.flatten(1).abs().amax(dim=1).pow(2) - 1.0).mean()
+
+
+def interpretability_loss(
+    tau: th.Tensor, actions: th.Tensor, directions: th.Tensor, has_direction: th.Tensor, eps: float = 1e-6
+) -> th.Tensor:
+    """
+    L_interpr(θe, θτ) = −cos(τ(e(s; θe), a; θτ)_{0:k}, v(a))
+
+    The first ``k`` features of the predicted change of abstract state follow the chosen direction ``v(a)``;
+    cos(u, v) = u·v / (‖u‖‖v‖ + ε). Only samples whose action has a direction count.
+
+    :param tau: τ(e(s), a), shape ``(batch, *latent)``
+    :param actions: the actions, shape ``(batch,)``
+    :param directions: v(a) for every action, shape ``(n_actions, k)`` (rows of actions without a direction unused)
+    :param has_direction: 1 for the actions that have a direction, shape ``(n_actions,)``
+    :param eps: the ε of the cosine similarity
+    :return: minus the mean cosine similarity over the samples whose action has a direction
+    """
+    actions = actions.long().flatten()
+    k = directions.shape[1]
+    change = tau.flatten(1)[:, :k]
+    target = directions[actions]
+    cosine = (change * target).sum(dim=1) / (change.norm(dim=1) * target.norm(dim=1) + eps)
+    mask = has_direction[actions]
+    return -(cosine * mask).sum() / mask.sum().clamp(min=1.0)

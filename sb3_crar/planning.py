@@ -1,0 +1,121 @@
+"""
+The CRAR planner (paper section "Planning"), batched over observations and over a whole tree level.
+
+With x̂ the abstract state, x̂' = x̂ + τ(x̂, a), and A*(x̂) the ``b`` best actions by Q(x̂, ·) at that node:
+
+    Q̂^0(x̂, a) = Q(x̂, a)
+    Q̂^d(x̂, a) = ρ(x̂, a) + g(x̂, a) · max_{a' ∈ A*(x̂')} Q̂^{d-1}(x̂', a')        (d > 0)
+    Q_plan^D(x̂, a) = Σ_{d=0..D} Q̂^d(x̂, a),   action = argmax_a Q_plan^D(x̂_t, a)
+
+The tree is expanded once, level by level: level 0 is the root (the observations), and the nodes of level ℓ + 1
+are the children of the ``branching[ℓ]`` best actions of each node of level ℓ. Every head is called once per level
+on all the nodes of that level (for every observation of the batch at once), never node by node. The A* of a node
+does not depend on d, so the same tree serves every Q̂^d of the sum; the backup then computes, for every node and
+every remaining depth k, V_k(node) = max_{a' ∈ A*} Q̂^k(node, a').
+"""
+
+from typing import Protocol
+
+import numpy as np
+import torch as th
+
+
+class AbstractModel(Protocol):
+    """What the planner needs of a model: the paper's functions of the abstract state."""
+
+    def q_values(self, x: th.Tensor) -> th.Tensor: ...
+
+    def next_state(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor: ...
+
+    def reward(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor: ...
+
+    def discount(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor: ...
+
+
+def resolve_branching(branching: int | list[int] | tuple[int, ...] | None, depth: int, n_actions: int) -> list[int]:
+    """
+    Turn the user's branching setting into the number of actions expanded at each tree level ``0 .. depth - 1``.
+
+    :param branching: ``None``: all actions at the root and ``min(2, n_actions)`` below (the paper's key-maze setting);
+        an int ``b``: all actions at the root and ``b`` below; a list: one entry per level, the root first (it may be
+        longer than ``depth``, the extra entries are unused)
+    :param depth: planning depth D (>= 0)
+    :param n_actions: number of discrete actions
+    :return: the branching factor of each level, a list of length ``depth``
+    """
+    if not isinstance(depth, (int, np.integer)) or isinstance(depth, bool) or depth < 0:
+        raise ValueError(f"planning_depth: must be an integer >= 0, got {depth!r}")
+    values: list[int] = []
+    if branching is None:
+        levels = [n_actions] + [min(2, n_actions)] * max(depth - 1, 0)
+    elif isinstance(branching, (int, np.integer)) and not isinstance(branching, bool):
+        levels = [n_actions] + [int(branching)] * max(depth - 1, 0)
+        values = [int(branching)]
+    elif isinstance(branching, (list, tuple)):
+        values = [int(b) for b in branching]
+        if len(values) < depth:
+            raise ValueError(
+                f"planning_branching: a list needs one entry per tree level (at least planning_depth={depth}), got {branching!r}"
+            )
+        levels = values[:depth]
+    else:
+        raise TypeError(f"planning_branching: expected None, an int or a list of ints, got {branching!r}")
+    for b in values:
+        if not 1 <= b <= n_actions:
+            raise ValueError(
+                    f"planning_branching: each branching factor must be in [1, n_actions={n_actions}], got {branching!r}"
+                )
+    return levels[:depth]
+
+
+def plan(model: AbstractModel, x: th.Tensor, branching: list[int]) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Plan from the abstract states ``x`` to depth ``D = len(branching)``.
+
+    :param model: the model whose ``q_values``, ``next_state``, ``reward`` and ``discount`` are used
+    :param x: root abstract states, shape ``(batch, *latent_shape)``
+    :param branching: actions expanded at each tree level (root first), from :func:`resolve_branching`
+    :return: the chosen actions ``(batch,)`` and Q_plan^D ``(batch, n_actions)``; actions not expanded at the root
+        get ``-inf``
+    """
+    depth = len(branching)
+    q_root = model.q_values(x)
+    batch, n_actions = q_root.shape
+    if depth == 0:
+        return q_root.argmax(dim=1), q_root
+
+    # Expansion: one call per head per level, on every node of the level.
+    nodes, q = x, q_root
+    rewards: list[th.Tensor] = []  # level ℓ: (n_nodes_ℓ, b_ℓ)
+    discounts: list[th.Tensor] = []
+    leaf_values: list[th.Tensor] = []  # level ℓ: V_0 = max_a Q(node, a), (n_nodes_ℓ,)
+    root_actions = th.empty(0)
+    for level, b in enumerate(branching):
+        leaf_values.append(q.max(dim=1).values)
+        selected = q.topk(b, dim=1).indices  # (n_nodes, b)
+        if level == 0:
+            root_actions = selected
+        parents = nodes.repeat_interleave(b, dim=0)
+        flat_actions = selected.reshape(-1)
+        rewards.append(model.reward(parents, flat_actions).view(-1, b))
+        discounts.append(model.discount(parents, flat_actions).view(-1, b))
+        nodes = model.next_state(parents, flat_actions)
+        q = model.q_values(nodes)
+    leaf_values.append(q.max(dim=1).values)
+
+    # Backup: values[ℓ][k] = V_k at the nodes of level ℓ, for k = 0 .. depth - ℓ.
+    values: list[list[th.Tensor]] = [[leaf_values[level]] for level in range(depth + 1)]
+    for level in range(depth - 1, 0, -1):
+        b = branching[level]
+        for k in range(1, depth - level + 1):
+            child = values[level + 1][k - 1].view(-1, b)
+            values[level].append((rewards[level] + discounts[level] * child).max(dim=1).values)
+
+    # Root: Q_plan^D(x, a) = Q(x, a) + Σ_{d=1..D} [ρ(x, a) + g(x, a) · V_{d-1}(x + τ(x, a))].
+    b0 = branching[0]
+    q_plan_selected = q_root.gather(1, root_actions)
+    for d in range(1, depth + 1):
+        child = values[1][d - 1].view(batch, b0)
+        q_plan_selected = q_plan_selected + rewards[0] + discounts[0] * child
+    q_plan = th.full_like(q_root, -th.inf).scatter(1, root_actions, q_plan_selected)
+    return q_plan.argmax(dim=1), q_plan

@@ -1,0 +1,529 @@
+"""Policies of CRAR: the encoder, the model heads (transition, reward, discount), the Q head and their targets.
+
+Default architectures follow the paper's appendix (tanh everywhere, last layer linear, "same" padding, stride 1).
+Two kinds of abstract state are supported:
+
+- a vector of ``latent_dim`` features (``latent_channels=None``, the default), and
+- a structured ``latent_channels x h x w`` feature map that keeps locality (``CnnPolicy`` only), as in the
+  paper's key-maze experiment.
+
+The policy exposes the paper's functions by name (:meth:`CRARPolicy.encode`, :meth:`CRARPolicy.transition`,
+:meth:`CRARPolicy.reward`, :meth:`CRARPolicy.discount`, :meth:`CRARPolicy.q_values`); the losses and the planner
+only call those.
+"""
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_crar.planning import plan, resolve_branching
+
+#: Hidden layer sizes of the dense parts, from the paper's appendix.
+DEFAULT_NET_ARCH: dict[str, list[int]] = {
+    "encoder": [200, 100, 50, 10],
+    "transition": [10, 30, 30, 10],
+    "reward": [10, 50, 20],
+    "discount": [10, 50, 20],
+    "q": [20, 50, 20],
+    # dense layers after the convolutional head of the structured reward/discount/Q heads
+    "structured_head": [200, 50, 20],
+}
+
+
+def create_mlp(input_dim: int, hidden: list[int], output_dim: int, activation_fn: type[nn.Module] = nn.Tanh) -> nn.Sequential:
+    """
+    Dense layers with ``activation_fn`` after each hidden layer and a linear output layer.
+
+    :param input_dim: number of input features
+    :param hidden: sizes of the hidden layers
+    :param output_dim: number of outputs
+    :param activation_fn: activation after each hidden layer
+    :return: the network
+    """
+    layers: list[nn.Module] = []
+    last = input_dim
+    for size in hidden:
+        layers += [nn.Linear(last, size), activation_fn()]
+        last = size
+    layers.append(nn.Linear(last, output_dim))
+    return nn.Sequential(*layers)
+
+
+def conv_stack(in_channels: int, spec: list[tuple[int, int] | str], activation_fn: type[nn.Module] = nn.Tanh) -> nn.Sequential:
+    """
+    Convolutions with "same" padding and stride 1, each followed by ``activation_fn``; ``"pool2"``/``"pool3"`` entries
+    are max-poolings of that size.
+
+    :param in_channels: input channels
+    :param spec: list of ``(channels, kernel_size)`` or ``"poolK"``
+    :param activation_fn: activation after each convolution
+    :return: the network
+    """
+    layers: list[nn.Module] = []
+    channels = in_channels
+    for item in spec:
+        if isinstance(item, str):
+            layers.append(nn.MaxPool2d(int(item.removeprefix("pool"))))
+        else:
+            out, kernel = item
+            layers += [nn.Conv2d(channels, out, kernel, padding="same"), activation_fn()]
+            channels = out
+    return nn.Sequential(*layers)
+
+
+#: The paper's encoder trunk: Conv 8 (2x2), Conv 16 (2x2), MaxPool 2, Conv 32 (3x3), MaxPool 3.
+ENCODER_CONVS: list[tuple[int, int] | str] = [(8, 2), (16, 2), "pool2", (32, 3), "pool3"]
+#: The paper's convolutional head of the structured reward, discount and Q networks.
+HEAD_CONVS: list[tuple[int, int] | str] = [(16, 2), (32, 3), "pool2", (16, 2), (4, 1)]
+#: The paper's structured transition network (followed by a linear 1x1 convolution to the latent channels).
+TRANSITION_CONVS: list[tuple[int, int] | str] = [(16, 1), (32, 2), (64, 3), (32, 2), (16, 1)]
+
+
+def _conv_output_shape(net: nn.Module, shape: tuple[int, ...]) -> tuple[int, ...]:
+    with th.no_grad():
+        return tuple(net(th.zeros(1, *shape)).shape[1:])
+
+
+class CRARCnnEncoder(BaseFeaturesExtractor):
+    """
+    The paper's convolutional encoder e(s): images (channel-first, values in [0, 1] after SB3's preprocessing,
+    rescaled here to [-1, 1] as in the paper) to an abstract state.
+
+    :param observation_space: image observation space ``(C, H, W)``
+    :param latent_dim: number of features of a vector abstract state (ignored when ``latent_channels`` is set)
+    :param latent_channels: if set, the abstract state is a structured ``latent_channels x h x w`` map
+        (the conv trunk then a linear 1x1 convolution)
+    :param net_arch: hidden sizes of the dense layers after the conv trunk (vector abstract state)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        latent_dim: int = 3,
+        latent_channels: int | None = None,
+        net_arch: list[int] | None = None,
+    ):
+        shape = observation_space.shape
+        if not isinstance(observation_space, spaces.Box) or shape is None or len(shape) != 3:
+            raise ValueError(
+                f"observation_space: the CNN encoder expects image observations of shape (channels, height, width), "
+                f"got {observation_space}. Use 'MlpPolicy' for vector observations."
+            )
+        if min(shape[1:]) < 6:
+            raise ValueError(f"observation_space: images must be at least 6x6 for the encoder's poolings, got shape {shape}")
+        trunk = conv_stack(shape[0], ENCODER_CONVS)
+        trunk_shape = _conv_output_shape(trunk, shape)
+        if latent_channels is None:
+            out_shape: tuple[int, ...] = (latent_dim,)
+            head: nn.Module = nn.Sequential(
+                nn.Flatten(), create_mlp(int(np.prod(trunk_shape)), DEFAULT_NET_ARCH["encoder"] if net_arch is None else net_arch, latent_dim)
+            )
+        else:
+            out_shape = (latent_channels, *trunk_shape[1:])
+            head = nn.Conv2d(trunk_shape[0], latent_channels, 1)
+        super().__init__(observation_space, int(np.prod(out_shape)))
+        self.latent_shape = out_shape
+        self.trunk = trunk
+        self.head = head
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.head(self.trunk(observations * 2.0 - 1.0))
+
+
+class CRARMlpEncoder(BaseFeaturesExtractor):
+    """
+    A dense encoder e(s) for vector observations: Dense 200, 100, 50, 10 (tanh), then a linear layer to ``latent_dim``.
+
+    :param observation_space: the (flattened) observation space
+    :param latent_dim: number of features of the abstract state
+    :param latent_channels: must be None (a structured abstract state needs the CNN encoder)
+    :param net_arch: hidden sizes of the dense layers
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        latent_dim: int = 3,
+        latent_channels: int | None = None,
+        net_arch: list[int] | None = None,
+    ):
+        if latent_channels is not None:
+            raise ValueError("latent_channels: a structured abstract state needs 'CnnPolicy' (image observations)")
+        super().__init__(observation_space, latent_dim)
+        n_input = int(spaces.utils.flatdim(observation_space))
+        self.latent_shape: tuple[int, ...] = (latent_dim,)
+        self.net = nn.Sequential(nn.Flatten(), create_mlp(n_input, DEFAULT_NET_ARCH["encoder"] if net_arch is None else net_arch, latent_dim))
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.net(observations)
+
+
+class ActionConditionedHead(nn.Module):
+    """
+    A network of ``(x, a)``: the one-hot action is concatenated to a vector abstract state, or broadcast as
+    ``n_actions`` constant planes over a structured one. Serves the transition, reward and discount models.
+
+    :param latent_shape: shape of the abstract state, ``(n,)`` or ``(C, h, w)``
+    :param n_actions: number of discrete actions
+    :param body: the network applied to the concatenation
+    """
+
+    def __init__(self, latent_shape: tuple[int, ...], n_actions: int, body: nn.Module):
+        super().__init__()
+        self.latent_shape = latent_shape
+        self.n_actions = n_actions
+        self.body = body
+
+    def forward(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        one_hot = F.one_hot(actions.long().flatten(), self.n_actions).to(x.dtype)
+        if len(self.latent_shape) == 3:
+            one_hot = one_hot[:, :, None, None].expand(-1, -1, *self.latent_shape[1:])
+        return self.body(th.cat([x, one_hot], dim=1))
+
+
+def make_transition_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[int]) -> ActionConditionedHead:
+    """
+    τ(x, a): the change of abstract state, so that x' = x + τ(x, a).
+
+    :param latent_shape: shape of the abstract state
+    :param n_actions: number of actions
+    :param hidden: hidden sizes (vector abstract state)
+    :return: the transition network
+    """
+    if len(latent_shape) == 1:
+        body: nn.Module = create_mlp(latent_shape[0] + n_actions, hidden, latent_shape[0])
+    else:
+        convs = conv_stack(latent_shape[0] + n_actions, TRANSITION_CONVS)
+        body = nn.Sequential(convs, nn.Conv2d(TRANSITION_CONVS[-1][0], latent_shape[0], 1))  # type: ignore[index]
+    return ActionConditionedHead(latent_shape, n_actions, body)
+
+
+def _structured_head(in_shape: tuple[int, ...], hidden: list[int], n_out: int) -> nn.Sequential:
+    convs = conv_stack(in_shape[0], HEAD_CONVS)
+    n_flat = int(np.prod(_conv_output_shape(convs, in_shape)))
+    return nn.Sequential(convs, nn.Flatten(), create_mlp(n_flat, hidden, n_out))
+
+
+def make_scalar_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[int]) -> ActionConditionedHead:
+    """
+    A scalar model of ``(x, a)``: the reward model ρ or the discount model g.
+
+    :param latent_shape: shape of the abstract state
+    :param n_actions: number of actions
+    :param hidden: hidden sizes of the dense layers
+    :return: the network, whose output has shape ``(batch, 1)``
+    """
+    if len(latent_shape) == 1:
+        body: nn.Module = create_mlp(latent_shape[0] + n_actions, hidden, 1)
+    else:
+        body = _structured_head((latent_shape[0] + n_actions, *latent_shape[1:]), hidden, 1)
+    return ActionConditionedHead(latent_shape, n_actions, body)
+
+
+def make_q_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[int]) -> nn.Module:
+    """
+    Q(x, ·): one value per action.
+
+    :param latent_shape: shape of the abstract state
+    :param n_actions: number of actions
+    :param hidden: hidden sizes of the dense layers
+    :return: the Q network
+    """
+    if len(latent_shape) == 1:
+        return create_mlp(latent_shape[0], hidden, n_actions)
+    return _structured_head(latent_shape, hidden, n_actions)
+
+
+class CRARPolicy(BasePolicy):
+    """
+    CRAR policy: encoder, transition, reward, discount and Q networks, plus a target encoder and Q network.
+    Acting (``_predict``) plans in the abstract space with depth ``planning_depth`` (0: greedy in Q).
+
+    :param observation_space: Observation space
+    :param action_space: Action space (Discrete)
+    :param lr_schedule: Learning rate schedule (could be constant)
+    :param latent_dim: number of features of a vector abstract state
+    :param latent_channels: if set, a structured abstract state with this many channels (``CnnPolicy`` only)
+    :param net_arch: hidden layer sizes per part, keys among ``encoder``, ``transition``, ``reward``, ``discount``,
+        ``q`` and ``structured_head``; missing keys take the paper's sizes
+    :param planning_depth: planning depth D used to act
+    :param planning_branching: actions expanded per tree level (see :func:`sb3_crar.planning.resolve_branching`)
+    :param features_extractor_class: the encoder class (a ``BaseFeaturesExtractor`` taking ``latent_dim``,
+        ``latent_channels`` and ``net_arch``)
+    :param features_extractor_kwargs: extra keyword arguments for the encoder
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use, RMSprop by default (as the paper)
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        latent_dim: int = 3,
+        latent_channels: int | None = None,
+        net_arch: dict[str, list[int]] | None = None,
+        planning_depth: int = 1,
+        planning_branching: int | list[int] | None = None,
+        features_extractor_class: type[BaseFeaturesExtractor] = CRARMlpEncoder,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        if not isinstance(action_space, spaces.Discrete):
+            raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
+        if not isinstance(latent_dim, (int, np.integer)) or latent_dim < 1:
+            raise ValueError(f"latent_dim: the abstract state needs at least one feature (an integer >= 1), got {latent_dim!r}")
+        if latent_channels is not None and (not isinstance(latent_channels, (int, np.integer)) or latent_channels < 1):
+            raise ValueError(f"latent_channels: must be None (vector abstract state) or an integer >= 1, got {latent_channels!r}")
+        unknown = set(net_arch or {}) - set(DEFAULT_NET_ARCH)
+        if unknown:
+            raise ValueError(f"net_arch: unknown keys {sorted(unknown)}; accepted keys are {sorted(DEFAULT_NET_ARCH)}")
+        if optimizer_kwargs is None and optimizer_class is th.optim.RMSprop:
+            optimizer_kwargs = {"alpha": 0.9, "eps": 1e-4}
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+        )
+        self.n_actions = int(action_space.n)
+        self.latent_dim = int(latent_dim)
+        self.latent_channels = None if latent_channels is None else int(latent_channels)
+        self.net_arch = {**DEFAULT_NET_ARCH, **(net_arch or {})}
+        self._user_net_arch = net_arch
+        self.planning_depth = planning_depth
+        self.planning_branching = planning_branching
+        self._build(lr_schedule)
+
+    # -- planning settings, validated on every change --------------------------------------------------------------
+    @property
+    def planning_depth(self) -> int:
+        """Planning depth D (0: act greedily on Q)."""
+        return self._planning_depth
+
+    @planning_depth.setter
+    def planning_depth(self, depth: int) -> None:
+        if not isinstance(depth, (int, np.integer)) or isinstance(depth, bool) or depth < 0:
+            raise ValueError(f"planning_depth: must be an integer >= 0, got {depth!r}")
+        self._planning_depth = int(depth)
+        if hasattr(self, "_planning_branching"):
+            resolve_branching(self._planning_branching, self._planning_depth, self.n_actions)
+
+    @property
+    def planning_branching(self) -> int | list[int] | None:
+        """Actions expanded per tree level (None: all at the root, 2 below)."""
+        return self._planning_branching
+
+    @planning_branching.setter
+    def planning_branching(self, branching: int | list[int] | None) -> None:
+        resolve_branching(branching, self.planning_depth, int(self.action_space.n))  # type: ignore[attr-defined]
+        self._planning_branching = list(branching) if isinstance(branching, (list, tuple)) else branching
+
+    # -- networks ----------------------------------------------------------------------------------------------------
+    def _make_encoder(self) -> BaseFeaturesExtractor:
+        kwargs = {
+            "latent_dim": self.latent_dim,
+            "latent_channels": self.latent_channels,
+            "net_arch": self.net_arch["encoder"],
+            **self.features_extractor_kwargs,
+        }
+        return self.features_extractor_class(self.observation_space, **kwargs).to(self.device)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        """
+        Create the networks and the optimizer.
+
+        :param lr_schedule: Learning rate schedule; lr_schedule(1) is the initial learning rate
+        """
+        self.encoder = self._make_encoder()
+        self.latent_shape: tuple[int, ...] = tuple(getattr(self.encoder, "latent_shape", (self.encoder.features_dim,)))
+        arch, n_act = self.net_arch, self.n_actions
+        structured = len(self.latent_shape) == 3
+        self.transition_net = make_transition_net(self.latent_shape, n_act, arch["transition"])
+        self.reward_net = make_scalar_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["reward"])
+        self.discount_net = make_scalar_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["discount"])
+        self.q_net = make_q_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["q"])
+        self.encoder_target = self._make_encoder()
+        self.q_net_target = make_q_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["q"])
+        self.to(self.device)
+        self.update_target()
+        self.encoder_target.train(False)
+        self.q_net_target.train(False)
+        for param in self.target_parameters():
+            param.requires_grad_(False)
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.online_parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def online_parameters(self) -> Iterator[nn.Parameter]:
+        """The trained parameters: encoder and all heads (not the target networks)."""
+        for module in (self.encoder, self.transition_net, self.reward_net, self.discount_net, self.q_net):
+            yield from module.parameters()
+
+    def online_target_sources(self) -> Iterator[nn.Parameter]:
+        """The parameters copied into the targets: encoder then Q network (same order as :meth:`target_parameters`)."""
+        yield from self.encoder.parameters()
+        yield from self.q_net.parameters()
+
+    def target_parameters(self) -> Iterator[nn.Parameter]:
+        """The parameters of the target encoder and target Q network."""
+        yield from self.encoder_target.parameters()
+        yield from self.q_net_target.parameters()
+
+    def update_target(self) -> None:
+        """Copy the encoder and Q network into their targets (θe⁻ ← θe, θQ⁻ ← θQ)."""
+        self.encoder_target.load_state_dict(self.encoder.state_dict())
+        self.q_net_target.load_state_dict(self.q_net.state_dict())
+
+    # -- the paper's functions ---------------------------------------------------------------------------------------
+    def _preprocess(self, obs: PyTorchObs) -> th.Tensor:
+        return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)  # type: ignore[return-value]
+
+    def encode(self, obs: PyTorchObs) -> th.Tensor:
+        """x = e(s; θe): the abstract state of (raw) observations."""
+        return self.encoder(self._preprocess(obs))
+
+    def encode_target(self, obs: PyTorchObs) -> th.Tensor:
+        """x = e(s; θe⁻): the abstract state under the target encoder."""
+        return self.encoder_target(self._preprocess(obs))
+
+    def transition(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """τ(x, a): the predicted change of abstract state."""
+        return self.transition_net(x, actions)
+
+    def next_state(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """x' = x + τ(x, a): the predicted next abstract state."""
+        return x + self.transition_net(x, actions)
+
+    def reward(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """ρ(x, a): the predicted reward, shape ``(batch,)``."""
+        return self.reward_net(x, actions).squeeze(-1)
+
+    def discount(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """g(x, a): the predicted discount (0 at a terminal transition), shape ``(batch,)``."""
+        return self.discount_net(x, actions).squeeze(-1)
+
+    def q_values(self, x: th.Tensor) -> th.Tensor:
+        """Q(x, ·; θQ), shape ``(batch, n_actions)``."""
+        return self.q_net(x)
+
+    def q_values_target(self, x: th.Tensor) -> th.Tensor:
+        """Q(x, ·; θQ⁻) of the target network."""
+        return self.q_net_target(x)
+
+    # -- acting ------------------------------------------------------------------------------------------------------
+    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        """Act by argmax of Q_plan^D in the abstract space (greedy in Q when D = 0)."""
+        x = self.encode(obs)
+        if self.planning_depth == 0:
+            return self.q_values(x).argmax(dim=1)
+        branching = resolve_branching(self.planning_branching, self.planning_depth, self.n_actions)
+        actions, _ = plan(self, x, branching)
+        return actions
+
+    def set_training_mode(self, mode: bool) -> None:
+        """
+        Put the online networks in training or evaluation mode (the targets stay in evaluation mode).
+
+        :param mode: if true, set to training mode, else set to evaluation mode
+        """
+        for module in (self.encoder, self.transition_net, self.reward_net, self.discount_net, self.q_net):
+            module.train(mode)
+        self.training = mode
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                latent_dim=self.latent_dim,
+                latent_channels=self.latent_channels,
+                net_arch=self._user_net_arch,
+                planning_depth=self.planning_depth,
+                planning_branching=self.planning_branching,
+                lr_schedule=self._dummy_schedule,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+            )
+        )
+        return data
+
+
+MlpPolicy = CRARPolicy
+
+
+class CnnPolicy(CRARPolicy):
+    """
+    CRAR policy for image observations: the paper's convolutional encoder.
+
+    :param observation_space: Observation space
+    :param action_space: Action space (Discrete)
+    :param lr_schedule: Learning rate schedule (could be constant)
+    :param latent_dim: number of features of a vector abstract state
+    :param latent_channels: if set, a structured abstract state with this many channels
+    :param net_arch: hidden layer sizes per part (see :class:`CRARPolicy`)
+    :param planning_depth: planning depth D used to act
+    :param planning_branching: actions expanded per tree level
+    :param features_extractor_class: the encoder class
+    :param features_extractor_kwargs: extra keyword arguments for the encoder
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use, RMSprop by default
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        latent_dim: int = 3,
+        latent_channels: int | None = None,
+        net_arch: dict[str, list[int]] | None = None,
+        planning_depth: int = 1,
+        planning_branching: int | list[int] | None = None,
+        features_extractor_class: type[BaseFeaturesExtractor] = CRARCnnEncoder,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        if features_extractor_class is CRARCnnEncoder and not is_image_space(observation_space, check_channels=False):
+            if not (isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 3):
+                raise ValueError(
+                    f"observation_space: 'CnnPolicy' expects image observations (channel-first (C, H, W) uint8 images), "
+                    f"got {observation_space}; use 'MlpPolicy' for vector observations"
+                )
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            latent_dim,
+            latent_channels,
+            net_arch,
+            planning_depth,
+            planning_branching,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+        )
