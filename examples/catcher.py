@@ -4,7 +4,7 @@ Catcher with the paper's settings: online, random behaviour policy, replay memor
 Trains CRAR on ``CRAR/Catcher-v0`` (SPEC.md §2 hyperparameters: RMSprop lr 5e-4 x 0.9 every 2000 gradient steps,
 batch 32, discount 0.9, target refresh every 1000 gradient steps, β = 0.2), writes TensorBoard logs, evaluates the
 greedy policy (D = 0) and the planning policy (D = 1) during training, and at the end prints the catch rate over
-200 episodes. Results go to ``results/catcher.json``.
+200 episodes. Results go to ``results/catcher.json`` (``results/catcher_quick.json`` with ``--quick``).
 
     python examples/catcher.py            # 50k steps, the paper's setting
     python examples/catcher.py --quick    # a minutes-long run
@@ -79,13 +79,17 @@ def main() -> None:
     parser.add_argument("--eval-freq", type=int, default=5000, help="steps between catch-rate evaluations")
     parser.add_argument("--eval-episodes", type=int, default=200, help="episodes of the final evaluation")
     parser.add_argument("--quick", action="store_true", help="a minutes-long run (3000 steps)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--tensorboard-log", default="runs/catcher")
-    parser.add_argument("--output", default="results/catcher.json")
+    parser.add_argument("--output", default=None, help="results JSON (default: results/catcher[_quick].json)")
     args = parser.parse_args()
     if args.quick:
         args.timesteps, args.eval_freq = 3000, 1000
+    if args.output is None:
+        args.output = "results/catcher_quick.json" if args.quick else "results/catcher.json"
 
-    th.set_num_threads(max(th.get_num_threads(), 1))
+    if args.threads > 0:
+        th.set_num_threads(args.threads)
     model = CRAR(
         "CnnPolicy",
         "CRAR/Catcher-v0",

@@ -1,6 +1,7 @@
 """sb3-crar: CRAR (Combined Reinforcement learning via Abstract Representations) for Stable-Baselines3."""
 
 import crar_envs  # noqa: F401  (registers the CRAR/... environments)
+
 from sb3_crar.crar import CRAR
 from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy
 

@@ -179,12 +179,16 @@ class CRAR(OffPolicyAlgorithm):
     def _validate(self, loss_weights: dict[str, float] | None) -> None:
         """Check the user's settings before anything is built; every error names the parameter."""
         if not isinstance(self.action_space, spaces.Discrete):
-            raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {self.action_space}")
+            raise TypeError(
+                f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {self.action_space}"
+            )
         n_actions = int(self.action_space.n)
         resolve_branching(self._planning_branching, self._planning_depth, n_actions)
         unknown = set(loss_weights or {}) - set(DEFAULT_LOSS_WEIGHTS)
         if unknown:
-            raise ValueError(f"loss_weights: unknown terms {sorted(unknown)}; accepted terms are {sorted(DEFAULT_LOSS_WEIGHTS)}")
+            raise ValueError(
+                f"loss_weights: unknown terms {sorted(unknown)}; accepted terms are {sorted(DEFAULT_LOSS_WEIGHTS)}"
+            )
         negative = {k: w for k, w in self.loss_weights.items() if w < 0}
         if negative:
             raise ValueError(f"loss_weights: weights must be >= 0, got {negative}")
@@ -240,7 +244,9 @@ class CRAR(OffPolicyAlgorithm):
         if self.loss_mode == "separate":
             for term in self._active_terms():
                 self.term_optimizers[term] = self.policy.optimizer_class(  # type: ignore[call-arg]
-                    self.policy.online_parameters(), lr=self.lr_schedule(1) * self.loss_weights[term], **self.policy.optimizer_kwargs
+                    self.policy.online_parameters(),
+                    lr=self.lr_schedule(1) * self.loss_weights[term],
+                    **self.policy.optimizer_kwargs,
                 )
 
     def _active_terms(self) -> list[str]:
@@ -405,7 +411,9 @@ class CRAR(OffPolicyAlgorithm):
         """
         if not deterministic and np.random.rand() < self.exploration_rate:
             if self.policy.is_vectorized_observation(observation):
-                n_batch = observation[next(iter(observation))].shape[0] if isinstance(observation, dict) else observation.shape[0]
+                n_batch = (
+                    observation[next(iter(observation))].shape[0] if isinstance(observation, dict) else observation.shape[0]
+                )
                 action = np.array([self.action_space.sample() for _ in range(n_batch)])
             else:
                 action = np.array(self.action_space.sample())

@@ -128,9 +128,10 @@ def interpretability_loss(
     :return: minus the mean cosine similarity over the samples whose action has a direction
     """
     actions = actions.long().flatten()
-    k = directions.shape[1]
-    change = tau.flatten(1)[:, :k]
-    target = directions[actions]
+    selected = has_direction[actions] > 0
+    if not selected.any():
+        return tau.sum() * 0.0
+    change = tau.flatten(1)[selected, : directions.shape[1]]
+    target = directions[actions[selected]]
     cosine = (change * target).sum(dim=1) / (change.norm(dim=1) * target.norm(dim=1) + eps)
-    mask = has_direction[actions]
-    return -(cosine * mask).sum() / mask.sum().clamp(min=1.0)
+    return -cosine.mean()

@@ -55,7 +55,8 @@ def resolve_branching(branching: int | list[int] | tuple[int, ...] | None, depth
         values = [int(b) for b in branching]
         if len(values) < depth:
             raise ValueError(
-                f"planning_branching: a list needs one entry per tree level (at least planning_depth={depth}), got {branching!r}"
+                f"planning_branching: a list needs one entry per tree level (at least planning_depth={depth}), "
+                f"got {branching!r}"
             )
         levels = values[:depth]
     else:
@@ -63,8 +64,8 @@ def resolve_branching(branching: int | list[int] | tuple[int, ...] | None, depth
     for b in values:
         if not 1 <= b <= n_actions:
             raise ValueError(
-                    f"planning_branching: each branching factor must be in [1, n_actions={n_actions}], got {branching!r}"
-                )
+                f"planning_branching: each branching factor must be in [1, n_actions={n_actions}], got {branching!r}"
+            )
     return levels[:depth]
 
 

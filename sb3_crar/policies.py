@@ -75,7 +75,12 @@ def conv_stack(in_channels: int, spec: list[tuple[int, int] | str], activation_f
             layers.append(nn.MaxPool2d(int(item.removeprefix("pool"))))
         else:
             out, kernel = item
-            layers += [nn.Conv2d(channels, out, kernel, padding="same"), activation_fn()]
+            if kernel % 2 == 0:  # "same" padding of an even kernel: one more row/column after than before
+                before = (kernel - 1) // 2
+                layers.append(nn.ZeroPad2d((before, kernel - 1 - before, before, kernel - 1 - before)))
+                layers += [nn.Conv2d(channels, out, kernel), activation_fn()]
+            else:
+                layers += [nn.Conv2d(channels, out, kernel, padding=kernel // 2), activation_fn()]
             channels = out
     return nn.Sequential(*layers)
 
@@ -125,7 +130,10 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
         if latent_channels is None:
             out_shape: tuple[int, ...] = (latent_dim,)
             head: nn.Module = nn.Sequential(
-                nn.Flatten(), create_mlp(int(np.prod(trunk_shape)), DEFAULT_NET_ARCH["encoder"] if net_arch is None else net_arch, latent_dim)
+                nn.Flatten(),
+                create_mlp(
+                    int(np.prod(trunk_shape)), DEFAULT_NET_ARCH["encoder"] if net_arch is None else net_arch, latent_dim
+                ),
             )
         else:
             out_shape = (latent_channels, *trunk_shape[1:])
@@ -161,7 +169,9 @@ class CRARMlpEncoder(BaseFeaturesExtractor):
         super().__init__(observation_space, latent_dim)
         n_input = int(spaces.utils.flatdim(observation_space))
         self.latent_shape: tuple[int, ...] = (latent_dim,)
-        self.net = nn.Sequential(nn.Flatten(), create_mlp(n_input, DEFAULT_NET_ARCH["encoder"] if net_arch is None else net_arch, latent_dim))
+        self.net = nn.Sequential(
+            nn.Flatten(), create_mlp(n_input, DEFAULT_NET_ARCH["encoder"] if net_arch is None else net_arch, latent_dim)
+        )
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         return self.net(observations)
@@ -203,7 +213,8 @@ def make_transition_net(latent_shape: tuple[int, ...], n_actions: int, hidden: l
         body: nn.Module = create_mlp(latent_shape[0] + n_actions, hidden, latent_shape[0])
     else:
         convs = conv_stack(latent_shape[0] + n_actions, TRANSITION_CONVS)
-        body = nn.Sequential(convs, nn.Conv2d(TRANSITION_CONVS[-1][0], latent_shape[0], 1))  # type: ignore[index]
+        last_channels = [spec[0] for spec in TRANSITION_CONVS if isinstance(spec, tuple)][-1]
+        body = nn.Sequential(convs, nn.Conv2d(last_channels, latent_shape[0], 1))
     return ActionConditionedHead(latent_shape, n_actions, body)
 
 
@@ -284,9 +295,13 @@ class CRARPolicy(BasePolicy):
         if not isinstance(action_space, spaces.Discrete):
             raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
         if not isinstance(latent_dim, (int, np.integer)) or latent_dim < 1:
-            raise ValueError(f"latent_dim: the abstract state needs at least one feature (an integer >= 1), got {latent_dim!r}")
+            raise ValueError(
+                f"latent_dim: the abstract state needs at least one feature (an integer >= 1), got {latent_dim!r}"
+            )
         if latent_channels is not None and (not isinstance(latent_channels, (int, np.integer)) or latent_channels < 1):
-            raise ValueError(f"latent_channels: must be None (vector abstract state) or an integer >= 1, got {latent_channels!r}")
+            raise ValueError(
+                f"latent_channels: must be None (vector abstract state) or an integer >= 1, got {latent_channels!r}"
+            )
         unknown = set(net_arch or {}) - set(DEFAULT_NET_ARCH)
         if unknown:
             raise ValueError(f"net_arch: unknown keys {sorted(unknown)}; accepted keys are {sorted(DEFAULT_NET_ARCH)}")
@@ -356,7 +371,9 @@ class CRARPolicy(BasePolicy):
         structured = len(self.latent_shape) == 3
         self.transition_net = make_transition_net(self.latent_shape, n_act, arch["transition"])
         self.reward_net = make_scalar_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["reward"])
-        self.discount_net = make_scalar_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["discount"])
+        self.discount_net = make_scalar_net(
+            self.latent_shape, n_act, arch["structured_head"] if structured else arch["discount"]
+        )
         self.q_net = make_q_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["q"])
         self.encoder_target = self._make_encoder()
         self.q_net_target = make_q_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["q"])
@@ -506,12 +523,14 @@ class CnnPolicy(CRARPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
-        if features_extractor_class is CRARCnnEncoder and not is_image_space(observation_space, check_channels=False):
-            if not (isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 3):
-                raise ValueError(
-                    f"observation_space: 'CnnPolicy' expects image observations (channel-first (C, H, W) uint8 images), "
-                    f"got {observation_space}; use 'MlpPolicy' for vector observations"
-                )
+        is_3d_box = isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 3
+        if features_extractor_class is CRARCnnEncoder and not (
+            is_image_space(observation_space, check_channels=False) or is_3d_box
+        ):
+            raise ValueError(
+                f"observation_space: 'CnnPolicy' expects image observations (channel-first (C, H, W) uint8 images), "
+                f"got {observation_space}; use 'MlpPolicy' for vector observations"
+            )
         super().__init__(
             observation_space,
             action_space,

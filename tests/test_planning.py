@@ -1,0 +1,134 @@
+"""The batched planner against a plain recursive implementation of the paper's equations, node by node."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+from sb3_crar.planning import plan, resolve_branching
+from sb3_crar.policies import CnnPolicy
+
+
+class RandomModel(nn.Module):
+    """Small random networks with the planner's interface."""
+
+    def __init__(self, latent_dim: int, n_actions: int, seed: int):
+        super().__init__()
+        th.manual_seed(seed)
+        self.n_actions = n_actions
+        self.q = nn.Sequential(nn.Linear(latent_dim, 16), nn.Tanh(), nn.Linear(16, n_actions))
+        self.tau = nn.Sequential(nn.Linear(latent_dim + n_actions, 16), nn.Tanh(), nn.Linear(16, latent_dim))
+        self.rho = nn.Sequential(nn.Linear(latent_dim + n_actions, 16), nn.Tanh(), nn.Linear(16, 1))
+        self.g = nn.Sequential(nn.Linear(latent_dim + n_actions, 16), nn.Sigmoid(), nn.Linear(16, 1))
+
+    def _xa(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return th.cat([x, nn.functional.one_hot(actions.long(), self.n_actions).float()], dim=1)
+
+    def q_values(self, x):
+        return self.q(x)
+
+    def next_state(self, x, actions):
+        return x + self.tau(self._xa(x, actions))
+
+    def reward(self, x, actions):
+        return self.rho(self._xa(x, actions)).squeeze(-1)
+
+    def discount(self, x, actions):
+        return self.g(self._xa(x, actions)).squeeze(-1)
+
+
+def recursive_q_hat(model, x: th.Tensor, action: int, d: int, branching: list[int], level: int) -> float:
+    """Q̂^d(x, a) of SPEC.md §3 for one node x of shape (1, *latent), expanding one node at a time."""
+    if d == 0:
+        return model.q_values(x)[0, action].item()
+    a = th.tensor([action])
+    child = model.next_state(x, a)
+    b = branching[level + 1] if level + 1 < len(branching) else model.q_values(child).shape[1]
+    best = model.q_values(child)[0].topk(b).indices.tolist()
+    future = max(recursive_q_hat(model, child, a2, d - 1, branching, level + 1) for a2 in best)
+    return model.reward(x, a).item() + model.discount(x, a).item() * future
+
+
+def recursive_plan(model, x: th.Tensor, branching: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    depth = len(branching)
+    actions, values = [], []
+    for i in range(x.shape[0]):
+        node = x[i : i + 1]
+        q = model.q_values(node)[0]
+        n_actions = q.shape[0]
+        root = q.topk(branching[0]).indices.tolist() if depth > 0 else list(range(n_actions))
+        q_plan = np.full(n_actions, -np.inf)
+        for a in root:
+            q_plan[a] = sum(recursive_q_hat(model, node, a, d, branching, 0) for d in range(depth + 1))
+        values.append(q_plan)
+        actions.append(int(np.argmax(q_plan)))
+    return np.array(actions), np.array(values)
+
+
+@pytest.mark.parametrize("depth", [0, 1, 2, 3])
+@pytest.mark.parametrize("branching", [None, 1, 3, [2, 2, 2]])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_batched_planner_matches_recursive(depth, branching, seed):
+    n_actions, batch = 4, 5
+    model = RandomModel(latent_dim=3, n_actions=n_actions, seed=seed)
+    x = th.randn(batch, 3, generator=th.Generator().manual_seed(100 + seed)) * 2
+    levels = resolve_branching(branching, depth, n_actions)
+    with th.no_grad():
+        actions, q_plan = plan(model, x, levels)
+        expected_actions, expected_q = recursive_plan(model, x, levels)
+    np.testing.assert_array_equal(actions.numpy(), expected_actions)
+    np.testing.assert_allclose(q_plan.numpy(), expected_q, rtol=1e-5, atol=1e-5)
+
+
+def test_planner_on_a_structured_policy_matches_recursive():
+    """The real CRAR heads with a structured C x 8 x 8 abstract state."""
+    obs_space = spaces.Box(0, 255, (1, 48, 48), np.uint8)
+    th.manual_seed(3)
+    policy = CnnPolicy(obs_space, spaces.Discrete(4), lambda _: 1e-3, latent_channels=3)
+    obs = th.as_tensor(np.random.default_rng(0).integers(0, 256, (3, 1, 48, 48)), dtype=th.uint8)
+    levels = resolve_branching(None, 3, 4)
+    with th.no_grad():
+        x = policy.encode(obs)
+        assert x.shape == (3, 3, 8, 8)
+        actions, q_plan = plan(policy, x, levels)
+        expected_actions, expected_q = recursive_plan(policy, x, levels)
+    np.testing.assert_array_equal(actions.numpy(), expected_actions)
+    np.testing.assert_allclose(q_plan.numpy(), expected_q, rtol=1e-4, atol=1e-5)
+
+
+def test_depth_zero_is_greedy_in_q():
+    model = RandomModel(latent_dim=2, n_actions=3, seed=0)
+    x = th.randn(6, 2)
+    actions, q_plan = plan(model, x, [])
+    assert th.equal(actions, model.q_values(x).argmax(1))
+    assert th.equal(q_plan, model.q_values(x))
+
+
+def test_root_branching_masks_unexpanded_actions():
+    model = RandomModel(latent_dim=2, n_actions=4, seed=0)
+    x = th.randn(2, 2)
+    _, q_plan = plan(model, x, [2, 2])
+    assert (th.isinf(q_plan).sum(dim=1) == 2).all()
+
+
+def test_resolve_branching_defaults():
+    assert resolve_branching(None, 0, 4) == []
+    assert resolve_branching(None, 3, 4) == [4, 2, 2]
+    assert resolve_branching(3, 2, 4) == [4, 3]
+    assert resolve_branching([4, 1, 1, 1], 2, 4) == [4, 1]
+    assert resolve_branching(None, 2, 1) == [1, 1]
+
+
+def test_policy_predict_uses_the_planner():
+    env = gym.make("CartPole-v1")
+    from sb3_crar import CRAR
+
+    model = CRAR("MlpPolicy", env, planning_depth=2, seed=0)
+    obs = np.stack([env.observation_space.sample() for _ in range(4)])
+    with th.no_grad():
+        x = model.policy.encode(th.as_tensor(obs))
+        expected, _ = recursive_plan(model.policy, x, resolve_branching(None, 2, 2))
+    actions, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(actions, expected)

@@ -1,0 +1,85 @@
+"""Save and load: parameters, planned predictions, settings, continued training, replay buffer."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.logger import configure
+
+from sb3_crar import CRAR
+
+TINY = dict(buffer_size=400, learning_starts=270, batch_size=8, target_update_interval=20)
+
+
+@pytest.mark.parametrize(
+    "policy, env_id, policy_kwargs",
+    [
+        ("MlpPolicy", "CartPole-v1", dict(latent_dim=2)),
+        ("CnnPolicy", "CRAR/KeyMaze-v0", dict(latent_channels=3)),
+    ],
+)
+def test_save_load_gives_the_same_model(tmp_path, policy, env_id, policy_kwargs):
+    model = CRAR(
+        policy,
+        env_id,
+        policy_kwargs=policy_kwargs,
+        planning_depth=3,
+        planning_branching=[2, 2, 1],
+        lr_decay_factor=0.9,
+        loss_weights={"successive_pairs": 1.0},
+        seed=0,
+        **TINY,
+    )
+    model.learn(300)
+    obs = np.stack([model.observation_space.sample() for _ in range(6)])
+    actions, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "crar.zip")
+
+    loaded = CRAR.load(tmp_path / "crar.zip")
+    assert loaded.planning_depth == 3 and loaded.planning_branching == [2, 2, 1]
+    assert loaded.loss_weights["successive_pairs"] == 1.0 and loaded.lr_decay_factor == 0.9
+    assert loaded.policy.latent_shape == model.policy.latent_shape
+    for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
+        assert th.equal(a, b), name
+    loaded_actions, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(actions, loaded_actions)
+    with th.no_grad():
+        x = model.policy.encode(th.as_tensor(obs))
+        np.testing.assert_allclose(loaded.policy.encode(th.as_tensor(obs)).numpy(), x.numpy())
+
+
+def test_training_continues_after_load(tmp_path):
+    model = CRAR("MlpPolicy", "CartPole-v1", seed=0, **TINY)
+    model.learn(300)
+    model.save(tmp_path / "crar.zip")
+    loaded = CRAR.load(tmp_path / "crar.zip", env=model.get_env())
+    before = [p.detach().clone() for p in loaded.policy.online_parameters()]
+    loaded.learn(300, reset_num_timesteps=False)
+    assert loaded._n_updates > model._n_updates
+    assert any(not th.equal(a, b) for a, b in zip(before, loaded.policy.online_parameters(), strict=True))
+    assert loaded.policy.optimizer.state  # the optimizer state came back and keeps going
+
+
+def test_planning_depth_can_change_on_a_loaded_model(tmp_path):
+    model = CRAR("MlpPolicy", "CartPole-v1", planning_depth=0, seed=0, **TINY)
+    model.save(tmp_path / "crar.zip")
+    loaded = CRAR.load(tmp_path / "crar.zip")
+    loaded.planning_depth = 2
+    loaded.planning_branching = 1
+    assert loaded.policy.planning_depth == 2
+    loaded.save(tmp_path / "crar2.zip")
+    assert CRAR.load(tmp_path / "crar2.zip").policy.planning_depth == 2
+    obs = model.observation_space.sample()
+    action, _ = loaded.predict(obs, deterministic=True)
+    assert action.shape == ()
+
+
+def test_replay_buffer_save_load(tmp_path):
+    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", seed=0, **TINY)
+    model.learn(300)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    other = CRAR("CnnPolicy", "CRAR/Catcher-v0", seed=1, **TINY)
+    other.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert other.replay_buffer.size() == model.replay_buffer.size() == 300
+    np.testing.assert_array_equal(other.replay_buffer.observations, model.replay_buffer.observations)
+    other.set_logger(configure(None, [""]))
+    other.train(2, 8)  # trains from the loaded buffer
