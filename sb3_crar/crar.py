@@ -439,6 +439,48 @@ class CRAR(OffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
+    def learn_offline(
+        self: SelfCRAR,
+        gradient_steps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "CRAR",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfCRAR:
+        """
+        Train for ``gradient_steps`` gradient steps on the replay buffer alone, with no environment step (batch RL).
+
+        Fill the buffer first (:func:`sb3_crar.offline.collect_random_transitions`, or ``load_replay_buffer``).
+        Callbacks are called after every gradient step, so ``EvalCallback(eval_env, eval_freq=2000)`` evaluates
+        every 2000 gradient steps. In this mode ``num_timesteps`` (the logger's x-axis and the progress of the
+        learning-rate schedule) counts gradient steps.
+
+        :param gradient_steps: number of gradient steps
+        :param callback: callback(s) called after every gradient step
+        :param log_interval: dump the logs every ``log_interval`` gradient steps
+        :param tb_log_name: the name of the run for TensorBoard logging
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: Display a progress bar using tqdm and rich.
+        :return: the trained model
+        """
+        if self.replay_buffer is None or self.replay_buffer.size() == 0:
+            raise ValueError("replay buffer: empty; collect transitions (collect_random_transitions) or load a buffer first")
+        total, callback = self._setup_learn(gradient_steps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        callback.on_training_start(locals(), globals())
+        while self.num_timesteps < total:
+            self.num_timesteps += 1
+            self._update_current_progress_remaining(self.num_timesteps, total)
+            self.train(1, self.batch_size)
+            callback.update_locals(locals())
+            if not callback.on_step():
+                break
+            if log_interval > 0 and self.num_timesteps % log_interval == 0:
+                self.logger.record("train/n_updates", self._n_updates)
+                self.logger.dump(step=self.num_timesteps)
+        callback.on_training_end()
+        return self
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "encoder", "q_net", "encoder_target", "q_net_target", "term_optimizers"]
 

@@ -1,0 +1,86 @@
+"""
+Representation metrics: how well the abstract states keep the layout of the true states.
+
+They work on any environment that can enumerate its true states (e.g. ``env.unwrapped.enumerate_states()`` of the
+CRAR environments): the caller passes the observations and the true coordinates, these functions do the rest.
+"""
+
+import numpy as np
+import torch as th
+from sklearn.manifold import trustworthiness as sk_trustworthiness
+
+from sb3_crar.policies import CRARPolicy
+
+
+def encode_observations(policy: CRARPolicy, observations: np.ndarray, batch_size: int = 256) -> np.ndarray:
+    """
+    The abstract states e(s) of raw observations, flattened to ``(N, n_features)``.
+
+    :param policy: a CRAR policy
+    :param observations: raw observations, shape ``(N, *observation_shape)``
+    :param batch_size: observations encoded per call
+    :return: the abstract states
+    """
+    out = []
+    with th.no_grad():
+        for start in range(0, len(observations), batch_size):
+            obs = th.as_tensor(observations[start : start + batch_size], device=policy.device)
+            out.append(policy.encode(obs).flatten(1).cpu().numpy())
+    return np.concatenate(out)
+
+
+def predicted_next_states(policy: CRARPolicy, observations: np.ndarray, action: int) -> np.ndarray:
+    """
+    e(s) + τ(e(s), a) for one action and every observation, flattened to ``(N, n_features)``.
+
+    :param policy: a CRAR policy
+    :param observations: raw observations
+    :param action: the action
+    :return: the predicted next abstract states
+    """
+    with th.no_grad():
+        obs = th.as_tensor(observations, device=policy.device)
+        x = policy.encode(obs)
+        actions = th.full((len(observations),), action, dtype=th.long, device=policy.device)
+        return policy.next_state(x, actions).flatten(1).cpu().numpy()
+
+
+def trustworthiness(abstract_states: np.ndarray, true_states: np.ndarray, n_neighbors: int = 5) -> float:
+    """
+    scikit-learn's trustworthiness of the abstract states as an embedding of the true coordinates: 1 when the
+    nearest neighbours in the abstract space are neighbours in the true layout, about 0.5 for a random embedding.
+
+    :param abstract_states: ``(N, n_features)``
+    :param true_states: true coordinates, ``(N, k)``
+    :param n_neighbors: neighbourhood size
+    :return: the trustworthiness in [0, 1]
+    """
+    return float(
+        sk_trustworthiness(np.asarray(true_states, float), np.asarray(abstract_states, float), n_neighbors=n_neighbors)
+    )
+
+
+def transition_accuracy(predicted: np.ndarray, candidates: np.ndarray, true_next: np.ndarray) -> float:
+    """
+    Fraction of transitions whose predicted abstract next state is nearer (L2) the encoding of the true next state
+    than that of any other state.
+
+    :param predicted: predicted next abstract states, ``(M, n_features)``
+    :param candidates: the abstract states of every state, ``(N, n_features)``
+    :param true_next: for each prediction, the index in ``candidates`` of the true next state, ``(M,)``
+    :return: the accuracy in [0, 1]
+    """
+    distances = np.linalg.norm(predicted[:, None, :] - candidates[None, :, :], axis=2)
+    return float(np.mean(distances.argmin(axis=1) == np.asarray(true_next)))
+
+
+def spread(abstract_states: np.ndarray) -> float:
+    """
+    Collapse measure: the mean over features of the range covered by the abstract states, relative to the
+    diameter 2 of the unit L∞ ball (1: the states span the ball, 0: they collapsed to a point).
+
+    :param abstract_states: ``(N, n_features)``
+    :return: the relative spread
+    """
+    x = np.asarray(abstract_states, float)
+    return float(np.mean((x.max(axis=0) - x.min(axis=0)) / 2.0))

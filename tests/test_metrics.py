@@ -1,0 +1,29 @@
+"""Representation metrics on hand-made embeddings."""
+
+import numpy as np
+import pytest
+
+from sb3_crar.metrics import spread, transition_accuracy, trustworthiness
+
+GRID = np.array([(r, c) for r in range(6) for c in range(6)], dtype=float)
+
+
+def test_a_perfect_grid_embedding_scores_one():
+    embedding = (GRID - 2.5) / 2.5 * 0.9  # the grid itself, scaled into the unit ball
+    assert trustworthiness(embedding, GRID) > 0.99  # not exactly 1: ties between equidistant grid neighbours
+    assert spread(embedding) == pytest.approx(0.9)
+
+
+def test_a_collapsed_embedding_scores_low():
+    rng = np.random.default_rng(0)
+    collapsed = rng.normal(scale=1e-4, size=GRID.shape)
+    assert trustworthiness(collapsed, GRID) < 0.7
+    assert spread(collapsed) < 1e-3
+
+
+def test_transition_accuracy():
+    candidates = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    predicted = np.array([[0.9, 0.1], [0.1, 0.2], [0.4, 0.6]])
+    # nearest candidates: 1, 0, 2
+    assert transition_accuracy(predicted, candidates, np.array([1, 0, 2])) == 1.0
+    assert transition_accuracy(predicted, candidates, np.array([1, 1, 1])) == pytest.approx(1 / 3)
