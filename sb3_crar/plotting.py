@@ -5,6 +5,7 @@ max_a Q(x, a) as colour. 2-D and 3-D abstract states; also a callback that logs 
 """
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -19,6 +20,15 @@ from stable_baselines3.common.logger import Figure as LoggerFigure  # noqa: E402
 
 from sb3_crar.metrics import encode_observations, predicted_next_states  # noqa: E402
 from sb3_crar.policies import CRARPolicy  # noqa: E402
+
+
+def _scatter(ax: Any, points: np.ndarray, **kwargs: Any) -> Any:
+    """Scatter 2-D or 3-D points on a 2-D or 3-D axis."""
+    return ax.scatter(*(points[:, i] for i in range(points.shape[1])), **kwargs)
+
+
+def _segment(ax: Any, start: np.ndarray, end: np.ndarray, **kwargs: Any) -> None:
+    ax.plot(*(np.array([a, b]) for a, b in zip(start, end, strict=True)), **kwargs)
 
 
 def abstract_state_figure(
@@ -50,26 +60,21 @@ def abstract_state_figure(
     labels = np.asarray(labels)
     ax = fig.add_subplot(1, n_panels, 1, projection=projection)
     for i, category in enumerate(dict.fromkeys(labels.tolist())):
-        pts = x[labels == category, :n_dims]
-        (
-            ax.scatter(*pts.T, label=str(category), color=f"C{i}", s=25, depthshade=False)
-            if projection
-            else ax.scatter(*pts.T, label=str(category), color=f"C{i}", s=25)
-        )
+        _scatter(ax, x[labels == category, :n_dims], label=str(category), color=f"C{i}", s=25)
     if show_transitions:
         n_actions = policy.n_actions
         for action in range(n_actions):
             nxt = predicted_next_states(policy, observations, action)[:, :n_dims]
             grey = str(0.15 + 0.6 * action / max(n_actions - 1, 1))
             for start, end in zip(x[:, :n_dims], nxt, strict=True):
-                ax.plot(*np.stack([start, end]).T, color=grey, linewidth=0.7, alpha=0.8)
+                _segment(ax, start, end, color=grey, linewidth=0.7, alpha=0.8)
     ax.set_title(title or "abstract states")
     ax.legend(loc="best", fontsize=8)
     if show_values:
         with th.no_grad():
             q = policy.q_values(policy.encode(th.as_tensor(observations, device=policy.device))).max(dim=1).values
         ax2 = fig.add_subplot(1, 2, 2, projection=projection)
-        points = ax2.scatter(*x[:, :n_dims].T, c=q.cpu().numpy(), cmap="viridis", s=25)
+        points = _scatter(ax2, x[:, :n_dims], c=q.cpu().numpy(), cmap="viridis", s=25)
         fig.colorbar(points, ax=ax2, shrink=0.8, label="max_a Q(x, a)")
         ax2.set_title("estimated value")
     fig.tight_layout()
