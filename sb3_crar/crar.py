@@ -168,8 +168,11 @@ class CRAR(OffPolicyAlgorithm):
         self.interpretability_directions = interpretability_directions
         self.lr_decay_factor = lr_decay_factor
         self.lr_decay_interval = lr_decay_interval
-        self._planning_depth = planning_depth
-        self._planning_branching = planning_branching
+        # never mutate the caller's dict (e.g. one shared across Optuna trials); planning settings given in
+        # policy_kwargs take precedence over the keyword arguments
+        self.policy_kwargs = dict(self.policy_kwargs)
+        self._planning_depth = self.policy_kwargs.get("planning_depth", planning_depth)
+        self._planning_branching = self.policy_kwargs.get("planning_branching", planning_branching)
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
         if _init_setup_model:
@@ -216,8 +219,14 @@ class CRAR(OffPolicyAlgorithm):
                 )
 
     def _setup_model(self) -> None:
-        self.policy_kwargs.setdefault("planning_depth", self._planning_depth)
-        self.policy_kwargs.setdefault("planning_branching", self._planning_branching)
+        for name in ("planning_depth", "planning_branching"):
+            if name in self.__dict__:  # CRAR.load(path, planning_depth=3) writes the plain attribute
+                setattr(self, f"_{name}", self.__dict__.pop(name))
+        self.policy_kwargs = {
+            **self.policy_kwargs,
+            "planning_depth": self._planning_depth,
+            "planning_branching": self._planning_branching,
+        }
         super()._setup_model()
         self._create_aliases()
         if self.interpretability_directions is not None:

@@ -83,3 +83,19 @@ def test_replay_buffer_save_load(tmp_path):
     np.testing.assert_array_equal(other.replay_buffer.observations, model.replay_buffer.observations)
     other.set_logger(configure(None, [""]))
     other.train(2, 8)  # trains from the loaded buffer
+
+
+def test_load_with_planning_overrides(tmp_path):
+    model = CRAR("MlpPolicy", "CartPole-v1", planning_depth=0, seed=0)
+    model.save(tmp_path / "crar.zip")
+    loaded = CRAR.load(tmp_path / "crar.zip", planning_depth=3, planning_branching=1)
+    assert loaded.planning_depth == 3 and loaded.policy.planning_depth == 3
+    assert loaded.policy.planning_branching == 1
+
+
+def test_policy_kwargs_of_the_caller_are_not_modified():
+    policy_kwargs = dict(latent_dim=2)
+    CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=policy_kwargs, planning_depth=2)
+    assert policy_kwargs == dict(latent_dim=2)
+    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(planning_depth=3))
+    assert model.planning_depth == 3

@@ -1,0 +1,121 @@
+"""CRAR through the real rl-baselines3-zoo: train, load, enjoy and a 2-trial Optuna study, via ``python -m sb3_crar.zoo``."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rl_zoo3")
+optuna = pytest.importorskip("optuna")
+
+from sb3_crar import CRAR, zoo  # noqa: E402
+
+CONFIG = Path(__file__).resolve().parent.parent / "zoo_configs" / "crar.yml"
+# A few hundred steps, a tiny memory, one torch thread: each run takes seconds.
+TINY = ["-n", "100", "-params", "buffer_size:500", "learning_starts:50", "--num-threads", "1", "--seed", "0"]
+
+
+def run_zoo(*args: str, cwd: Path) -> str:
+    """Run ``python -m sb3_crar.zoo ARGS`` in ``cwd``; fail with its output if it fails."""
+    proc = subprocess.run([sys.executable, "-m", "sb3_crar.zoo", *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    return proc.stdout
+
+
+def test_zoo_argv_defaults():
+    flags = zoo.zoo_argv("train", ["--env", "CRAR/Catcher-v0"])
+    assert flags[:2] == ["--algo", "crar"]
+    assert flags[flags.index("-conf") + 1] == str(CONFIG)
+    assert "--optimize-hyperparameters" not in flags
+    # the user's own choices are kept
+    flags = zoo.zoo_argv("optimize", ["--algo=dqn", "--conf-file", "my.yml", "-optimize"])
+    assert flags == ["--algo=dqn", "--conf-file", "my.yml", "-optimize"]
+    assert zoo.zoo_argv("optimize", [])[-1] == "--optimize-hyperparameters"
+    # enjoy reads the training folder and takes no -conf
+    assert zoo.zoo_argv("enjoy", ["--env", "CartPole-v1"]) == ["--algo", "crar", "--env", "CartPole-v1", "-f", "logs"]
+    with pytest.raises(ValueError, match="command"):
+        zoo.zoo_argv("plot", [])
+
+
+def test_register():
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+    from rl_zoo3.utils import ALGOS
+
+    zoo.register()
+    assert ALGOS["crar"] is CRAR
+    assert HYPERPARAMS_SAMPLER["crar"] is zoo.sample_crar_params
+    assert HYPERPARAMS_CONVERTER["crar"] is zoo.convert_crar_params
+
+
+@pytest.mark.parametrize("structured", [False, True])
+def test_sampler_keeps_the_configuration(structured):
+    policy_kwargs = {"latent_channels": 3} if structured else {"latent_dim": 3, "net_arch": {"q": [8]}}
+    study = optuna.create_study(direction="maximize")
+    # what the zoo records before the first trial
+    study.set_user_attr("policy_kwargs", str({**policy_kwargs, "planning_depth": 1}))
+    study.set_user_attr("loss_weights", str({"ball": 0.5}))
+    sampled = []
+    study.optimize(lambda trial: sampled.append(zoo.sample_crar_params(trial, 0, 1, {})) or 0.0, n_trials=1)
+    params = sampled[0]
+    assert params["loss_weights"]["ball"] == 0.5
+    assert {"successive_pairs", "random_pairs"} <= set(params["loss_weights"])
+    assert params["policy_kwargs"] is not policy_kwargs and "planning_depth" not in params["policy_kwargs"]
+    if structured:
+        assert params["policy_kwargs"] == {"latent_channels": 3} and "latent_dim" not in study.trials[0].params
+    else:
+        assert params["policy_kwargs"]["net_arch"] == {"q": [8]} and 2 <= params["policy_kwargs"]["latent_dim"] <= 8
+    assert {"learning_rate", "batch_size", "gamma", "target_update_interval", "planning_depth"} <= set(params)
+    # the converter (--trial-id) gives the same CRAR arguments from the stored trial parameters
+    assert zoo.convert_crar_params(study.trials[0].params, policy_kwargs, {"ball": 0.5}) == params
+
+
+@pytest.mark.parametrize("env_id", ["CRAR/Catcher-v0", "CartPole-v1"])
+def test_train_load_enjoy(tmp_path, env_id):
+    run_zoo("train", "--env", env_id, "-conf", str(CONFIG), "-f", str(tmp_path), "--eval-freq", "-1", *TINY, cwd=tmp_path)
+    name = env_id.replace("/", "-")  # the zoo's folder name for an environment id
+    model_path = tmp_path / "crar" / f"{name}_1" / f"{name}.zip"
+    assert model_path.is_file()
+    model = CRAR.load(model_path, buffer_size=1)
+    assert model.num_timesteps == 100 and model._n_updates > 0
+    if env_id == "CRAR/Catcher-v0":  # the configuration's paper settings
+        assert (model.lr_decay_factor, model.lr_decay_interval, model.gamma) == (0.9, 2000, 0.9)
+        assert model.policy.latent_dim == 3 and model.planning_depth == 0
+    else:
+        assert model.gamma == 0.99 and model.policy.latent_dim == 4
+    action, _ = model.predict(model.observation_space.sample(), deterministic=True)
+    assert model.action_space.contains(int(np.asarray(action)))
+
+    out = run_zoo("enjoy", "--env", env_id, "-f", str(tmp_path), "--no-render", "-n", "20", "--num-threads", "1", cwd=tmp_path)
+    assert f"Loading {model_path}" in out
+
+
+def test_optimize_sqlite(tmp_path):
+    pytest.importorskip("pandas")  # the zoo writes its study report with pandas
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    run_zoo(
+        "optimize",
+        "--env",
+        "CartPole-v1",
+        "-f",
+        str(tmp_path),
+        *TINY,
+        "--storage",
+        storage,
+        "--study-name",
+        "s",
+        "--n-trials",
+        "2",
+        "--n-jobs",
+        "1",
+        "--eval-episodes",
+        "2",
+        "--no-optim-plots",
+        cwd=tmp_path,
+    )
+    study = optuna.load_study(study_name="s", storage=storage)
+    assert len(study.trials) == 2
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+    assert "loss_weight_successive_pairs" in study.trials[0].params
+    assert list((tmp_path / "crar").glob("report_CartPole-v1_2-trials-*.csv"))

@@ -1,0 +1,108 @@
+# CRAR hyperparameters in rl-baselines3-zoo's format (one key per environment id, plus "default").
+# Used by `python -m sb3_crar.zoo train|optimize` (the default -conf), or by any zoo run given
+# `-conf zoo_configs/crar.yml` once "crar" is registered (see sb3_crar/zoo.py).
+#
+# Paper settings (François-Lavet et al., AAAI 2019, and the reference code): RMSprop (CRAR's default optimizer),
+# learning rate 5e-4, batch 32, training discount 0.9, target refresh every 1000 gradient steps;
+# learning rate x 0.9 every 2000 gradient steps (catcher), every 5000 (simple maze), constant (key maze).
+# The paper's data come from a random behaviour policy: exploration_initial_eps = exploration_final_eps = 1.
+# learning_rate accepts the zoo's schedule strings: "lin_5e-4" decays linearly from 5e-4 to 0.
+
+# Catcher: online, random behaviour policy, replay memory, 3-D abstract state; greedy evaluation
+# ("catches the ball all the time after 50k training steps").
+CRAR/Catcher-v0:
+  n_timesteps: !!float 5e4
+  policy: 'CnnPolicy'
+  learning_rate: !!float 5e-4
+  lr_decay_factor: 0.9
+  lr_decay_interval: 2000
+  buffer_size: 50000
+  learning_starts: 100
+  batch_size: 32
+  gamma: 0.9
+  target_update_interval: 1000
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 1.0
+  loss_weights:
+    successive_pairs: 0.2
+  planning_depth: 0
+  policy_kwargs: "dict(latent_dim=3)"
+
+# Simple maze: no reward, never terminates; the paper trains 100k gradient steps on 5000 random transitions
+# (10 episodes of 500 steps from the doorway). Here: a 5000-transition memory filled first by the random policy,
+# then refreshed by the same random policy, 2-D abstract state.
+CRAR/SimpleMaze-v0:
+  n_timesteps: !!float 1.05e5
+  policy: 'CnnPolicy'
+  learning_rate: !!float 5e-4
+  lr_decay_factor: 0.9
+  lr_decay_interval: 5000
+  buffer_size: 5000
+  learning_starts: 5000
+  batch_size: 32
+  gamma: 0.9
+  target_update_interval: 1000
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 1.0
+  loss_weights:
+    successive_pairs: 0.2
+  planning_depth: 0
+  policy_kwargs: "dict(latent_dim=2)"
+
+# Key maze: 2e5 random transitions collected first, constant learning rate, structured abstract state
+# (3 x 8 x 8), beta = 1 (with beta = lr/5 the agent was reported not to learn), planning depth 3.
+# 5e5 gradient steps = 250 "epochs" of 2000 gradient steps.
+CRAR/KeyMaze-v0:
+  n_timesteps: !!float 7e5
+  policy: 'CnnPolicy'
+  learning_rate: !!float 5e-4
+  buffer_size: 200000
+  learning_starts: 200000
+  batch_size: 32
+  gamma: 0.9
+  target_update_interval: 1000
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 1.0
+  loss_weights:
+    successive_pairs: 1.0
+  planning_depth: 3
+  planning_branching: 2
+  policy_kwargs: "dict(latent_channels=3)"
+
+# CartPole: not in the paper; epsilon-greedy exploration decaying to 0.04, long-horizon discount,
+# a 4-D abstract state, a linearly decaying learning rate and a target refresh every 100 gradient steps.
+# Measured (seed 0, 10 deterministic evaluation episodes every 5000 steps): return ~90-120 up to 35k steps,
+# 219 at 40k, 500 (the maximum) at 45k and 50k. Like DQN on CartPole it is seed-dependent and can be unstable:
+# `enjoy --load-best` plays the best evaluated model.
+CartPole-v1:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  learning_rate: lin_1e-3
+  buffer_size: 50000
+  learning_starts: 1000
+  batch_size: 64
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 4
+  target_update_interval: 100
+  exploration_fraction: 0.16
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.04
+  planning_depth: 0
+  policy_kwargs: "dict(latent_dim=4)"
+
+# Any other environment with vector observations and discrete actions: the paper's settings, epsilon-greedy.
+# (Image observations: pass `-params policy:CnnPolicy`.)
+default:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 5e-4
+  buffer_size: 100000
+  learning_starts: 1000
+  batch_size: 32
+  gamma: 0.9
+  target_update_interval: 1000
+  exploration_fraction: 0.1
+  exploration_final_eps: 0.05
+  planning_depth: 1
+  policy_kwargs: "dict(latent_dim=3)"
