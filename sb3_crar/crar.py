@@ -397,9 +397,23 @@ class CRAR(OffPolicyAlgorithm):
                 polyak_update(self.policy.online_target_sources(), self.policy.target_parameters(), self.tau)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if self.planning_depth > 0 and gradient_steps > 0:
+            self.logger.record("train/planning_agreement", self.planning_agreement(data.observations[:16]))
         for term, values in logged.items():
             key = "train/loss" if term == "loss" else f"train/{term}_loss"
             self.logger.record(key, th.stack(values).mean().item())
+
+    def planning_agreement(self, observations: th.Tensor) -> float:
+        """
+        Fraction of observations on which the planned action (argmax Q_plan^D) equals the greedy one (argmax Q).
+
+        :param observations: a batch of observations (as tensors on the model's device)
+        :return: the agreement in [0, 1]
+        """
+        with th.no_grad():
+            greedy = self.policy.q_values(self.policy.encode(observations)).argmax(dim=1)
+            planned = self.policy._predict(observations)
+        return float((greedy == planned).float().mean())
 
     def predict(
         self,
