@@ -32,6 +32,9 @@ DEFAULT_LOSS_WEIGHTS: dict[str, float] = {
 
 LOSS_MODES = ("sum", "separate")
 
+#: Gradient steps between two measures of ``train/planning_agreement``.
+AGREEMENT_INTERVAL = 100
+
 
 class CRAR(OffPolicyAlgorithm):
     """
@@ -397,7 +400,9 @@ class CRAR(OffPolicyAlgorithm):
                 polyak_update(self.policy.online_target_sources(), self.policy.target_parameters(), self.tau)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        if self.planning_depth > 0 and gradient_steps > 0:
+        # planned-vs-greedy agreement on 16 observations of the last batch, every AGREEMENT_INTERVAL gradient steps
+        # (every call would add ~15% to a step)
+        if self.planning_depth > 0 and gradient_steps > 0 and self._n_updates % AGREEMENT_INTERVAL < gradient_steps:
             self.logger.record("train/planning_agreement", self.planning_agreement(data.observations[:16]))
         for term, values in logged.items():
             key = "train/loss" if term == "loss" else f"train/{term}_loss"

@@ -15,7 +15,7 @@ def test_tensorboard_has_every_loss_and_the_figure(tmp_path):
         "CnnPolicy",
         env,
         buffer_size=300,
-        learning_starts=180,
+        learning_starts=95,  # 105 gradient steps: train/planning_agreement is measured every 100
         batch_size=8,
         planning_depth=1,
         interpretability_directions={0: [1.0, 1.0], 1: [-1.0, 1.0]},

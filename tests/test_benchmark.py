@@ -1,0 +1,68 @@
+"""The benchmark script runs in quick mode and writes a complete bench.json and bench.md."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ["meta", "memory", "gradient_step", "planning", "throughput", "targets"]
+
+
+def _positive(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
+
+
+def test_quick_benchmark_writes_every_section(tmp_path):
+    completed = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench.py"), "--quick", "--output-dir", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=150,
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    results = json.loads((tmp_path / "bench.json").read_text())
+    for section in SECTIONS:
+        assert section in results, section
+    assert results["meta"]["quick"] and results["meta"]["threads"] == 1
+
+    steps = results["gradient_step"]["rows"]
+    assert {(r["algo"], r["env"]) for r in steps} >= {("DQN", "CRAR/Catcher-v0"), ("CRAR", "CRAR/KeyMaze-v0")}
+    assert {r["loss_mode"] for r in steps if r["algo"] == "CRAR"} == {"sum", "separate"}
+    assert any(r["latent"].startswith("structured") for r in steps)
+    for row in steps:
+        assert _positive(row["ms_per_step"]) and _positive(row["steps_per_s"])
+        assert row["ratio_to_dqn"] is None if row["algo"] == "DQN" else _positive(row["ratio_to_dqn"])
+
+    planning = results["planning"]["rows"]
+    assert {(r["model"], r["depth"], r["n_obs"]) for r in planning} == {
+        (model, depth, n_obs)
+        for model in ["KeyMaze structured 3x8x8", "Catcher vector 3"]
+        for depth in [0, 1, 3, 6]
+        for n_obs in [1, 16]
+    }
+    for row in planning:
+        for key in ["batched_ms_per_action", "batched_ratio_to_d0", "recursive_ms_per_action", "speedup_batched_vs_recursive"]:
+            assert _positive(row[key]), (key, row)
+        assert row["q_plan_agree"], row  # the library's batched planner and the recursive one give the same Q_plan
+
+    throughput = results["throughput"]
+    assert {r["env"] for r in throughput["envs"]} == {"CRAR/SimpleMaze-v0", "CRAR/Catcher-v0", "CRAR/KeyMaze-v0"}
+    assert all(_positive(r["steps_per_s"]) for r in throughput["envs"])
+    assert {r["algo"] for r in throughput["learn"]["rows"]} == {"CRAR", "DQN"}
+    assert all(_positive(r["steps_per_s"]) for r in throughput["learn"]["rows"])
+
+    memory = results["memory"]
+    plain, optimized = sorted(memory["rows"], key=lambda r: r["optimize_memory_usage"])
+    assert plain["nbytes_200k"] >= 2 * 200_000 * 48 * 48  # observations and next observations, uint8
+    assert 0 < optimized["nbytes_200k"] < plain["nbytes_200k"]
+    assert all(_positive(r["resident_after_fill"]) and _positive(r["resident_200k"]) for r in memory["rows"])
+    assert isinstance(memory["crar_optimize_memory_usage"]["accepted"], bool)
+
+    assert {t["target"] for t in results["targets"]} == {"step_ratio", "planning_d3", "batched_speedup_d6", "buffer_gib"}
+    assert all(_positive(t["value"]) and isinstance(t["pass"], bool) for t in results["targets"])
+
+    report = (tmp_path / "bench.md").read_text()
+    assert "torch" in report and "--quick" in report and "threads: 1" in report
+    assert "| ms / step |" in report and ("PASS" in report or "MISS" in report)
