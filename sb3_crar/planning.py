@@ -23,6 +23,8 @@ import torch as th
 class AbstractModel(Protocol):
     """What the planner needs of a model: the paper's functions of the abstract state."""
 
+    n_actions: int
+
     def q_values(self, x: th.Tensor) -> th.Tensor: ...
 
     def next_state(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor: ...
@@ -69,18 +71,47 @@ def resolve_branching(branching: int | list[int] | tuple[int, ...] | None, depth
     return levels[:depth]
 
 
-def plan(model: AbstractModel, x: th.Tensor, branching: list[int]) -> tuple[th.Tensor, th.Tensor]:
+def plan(
+    model: AbstractModel,
+    x: th.Tensor,
+    branching: list[int],
+    model_based_only: bool = False,
+    generator: th.Generator | None = None,
+) -> tuple[th.Tensor, th.Tensor]:
     """
     Plan from the abstract states ``x`` to depth ``D = len(branching)``.
+
+    With ``model_based_only`` this is the paper's pure model-based baseline: the same tree and compute, but the
+    branches are picked at random and the leaf value Q̂^0 is a constant (0), so Q is never used.
 
     :param model: the model whose ``q_values``, ``next_state``, ``reward`` and ``discount`` are used
     :param x: root abstract states, shape ``(batch, *latent_shape)``
     :param branching: actions expanded at each tree level (root first), from :func:`resolve_branching`
+    :param model_based_only: random branches and a constant leaf value instead of Q
+    :param generator: random generator of the random branches (``model_based_only`` only)
     :return: the chosen actions ``(batch,)`` and Q_plan^D ``(batch, n_actions)``; actions not expanded at the root
         get ``-inf``
     """
     depth = len(branching)
-    q_root = model.q_values(x)
+    if model_based_only:
+        n_actions = model.n_actions
+
+        def q_values(nodes: th.Tensor) -> th.Tensor:
+            return th.zeros(nodes.shape[0], n_actions, device=nodes.device)
+
+        def best(q: th.Tensor, b: int) -> th.Tensor:
+            scores = th.rand(q.shape, generator=generator, device="cpu").to(q.device)
+            return scores.topk(b, dim=1).indices
+
+    else:
+
+        def q_values(nodes: th.Tensor) -> th.Tensor:
+            return model.q_values(nodes)
+
+        def best(q: th.Tensor, b: int) -> th.Tensor:
+            return q.topk(b, dim=1).indices
+
+    q_root = q_values(x)
     batch, n_actions = q_root.shape
     if depth == 0:
         return q_root.argmax(dim=1), q_root
@@ -93,7 +124,7 @@ def plan(model: AbstractModel, x: th.Tensor, branching: list[int]) -> tuple[th.T
     root_actions = th.empty(0)
     for level, b in enumerate(branching):
         leaf_values.append(q.max(dim=1).values)
-        selected = q.topk(b, dim=1).indices  # (n_nodes, b)
+        selected = best(q, b)  # (n_nodes, b)
         if level == 0:
             root_actions = selected
         parents = nodes.repeat_interleave(b, dim=0)
@@ -101,7 +132,7 @@ def plan(model: AbstractModel, x: th.Tensor, branching: list[int]) -> tuple[th.T
         rewards.append(model.reward(parents, flat_actions).view(-1, b))
         discounts.append(model.discount(parents, flat_actions).view(-1, b))
         nodes = model.next_state(parents, flat_actions)
-        q = model.q_values(nodes)
+        q = q_values(nodes)
     leaf_values.append(q.max(dim=1).values)
 
     # Backup: values[ℓ][k] = V_k at the nodes of level ℓ, for k = 0 .. depth - ℓ.

@@ -132,3 +132,22 @@ def test_policy_predict_uses_the_planner():
         expected, _ = recursive_plan(model.policy, x, resolve_branching(None, 2, 2))
     actions, _ = model.predict(obs, deterministic=True)
     np.testing.assert_array_equal(actions, expected)
+
+
+def test_pure_model_based_planner_never_uses_q():
+    model = RandomModel(latent_dim=3, n_actions=4, seed=0)
+    model.q_values = lambda x: (_ for _ in ()).throw(AssertionError("Q must not be called"))  # type: ignore[assignment]
+    x = th.randn(3, 3)
+    with th.no_grad():
+        actions, q_plan = plan(model, x, [4, 2], model_based_only=True, generator=th.Generator().manual_seed(0))
+    assert actions.shape == (3,) and th.isfinite(q_plan).all()
+
+
+def test_pure_model_based_planner_at_depth_one_is_the_best_reward():
+    """With a constant leaf value 0 and D = 1, Q_plan(x, a) = ρ(x, a) + g(x, a) · 0."""
+    model = RandomModel(latent_dim=3, n_actions=4, seed=1)
+    x = th.randn(5, 3)
+    with th.no_grad():
+        _, q_plan = plan(model, x, [4], model_based_only=True)
+        rewards = th.stack([model.reward(x, th.full((5,), a)) for a in range(4)], dim=1)
+    th.testing.assert_close(q_plan, rewards)
