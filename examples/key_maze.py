@@ -55,6 +55,7 @@ def score(model: CRAR, depth: int, model_based: bool, n_steps: int = 200, epsilo
     :return: the mean return of the episodes played (the last one may be cut by ``n_steps``)
     """
     env = gym.make("CRAR/KeyMaze-v0", max_episode_steps=50)
+    assert isinstance(env.action_space, gym.spaces.Discrete)
     rng = np.random.default_rng(seed)
     generator = th.Generator().manual_seed(seed)
     branching = resolve_branching(None, depth, int(env.action_space.n))

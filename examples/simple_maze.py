@@ -21,10 +21,12 @@ import json
 import subprocess
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_crar import CRAR
 from sb3_crar.metrics import encode_observations, predicted_next_states, spread, transition_accuracy, trustworthiness
@@ -39,12 +41,13 @@ VARIANTS: dict[str, dict] = {
 }
 
 
-def true_transitions(env) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def true_transitions(env: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     """
     Every reachable state and, for each action, the index of its true next state.
 
     :param env: the unwrapped SimpleMazeEnv
-    :return: observations ``(N, 1, 48, 48)``, next-state indices ``(N, n_actions)``, region labels
+    :return: observations ``(N, 1, 48, 48)``, true coordinates ``(N, 2)``, next-state indices ``(N, n_actions)``,
+        region labels
     """
     observations, states = env.enumerate_states()
     index = {tuple(s): i for i, s in enumerate(states.tolist())}
@@ -55,7 +58,7 @@ def true_transitions(env) -> tuple[np.ndarray, np.ndarray, list[str]]:
             _, _, _, _, info = env.step(action)
             next_index[i, action] = index[tuple(info["agent_pos"])]
     labels = [env.region(r, c) for r, c in states.tolist()]
-    return observations, next_index, labels
+    return observations, states, next_index, labels
 
 
 def evaluate(model: CRAR, observations: np.ndarray, states: np.ndarray, next_index: np.ndarray) -> dict[str, float]:
@@ -116,9 +119,9 @@ def main() -> None:
         else:
             collect_random_transitions(model, args.transitions)
             model.save_replay_buffer(dataset)
+        assert isinstance(env, DummyVecEnv)
         maze = env.envs[0].unwrapped
-        observations, next_index, labels = true_transitions(maze)
-        states = maze.enumerate_states()[1]
+        observations, states, next_index, labels = true_transitions(maze)
         start = time.perf_counter()
         model.learn_offline(args.gradient_steps)
         seconds = time.perf_counter() - start
