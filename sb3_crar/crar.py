@@ -243,6 +243,7 @@ class CRAR(OffPolicyAlgorithm):
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
         self._setup_term_optimizers()
+        self._build_directions()
 
     def _create_aliases(self) -> None:
         self.encoder = self.policy.encoder
@@ -353,21 +354,17 @@ class CRAR(OffPolicyAlgorithm):
             out["ball"] = losses.ball_loss(x)
         return out
 
-    @property
-    def _directions(self) -> th.Tensor:
-        assert self.interpretability_directions is not None
+    def _build_directions(self) -> None:
+        """The v(a) of L_interpr as tensors, built once: ``(n_actions, k)`` directions and an ``(n_actions,)`` mask."""
+        self._directions = self._has_direction = th.zeros(0)
+        if self.interpretability_directions is None:
+            return
         n_actions, k = int(self.action_space.n), len(next(iter(self.interpretability_directions.values())))  # type: ignore[attr-defined]
-        directions = th.zeros(n_actions, k, device=self.device)
+        self._directions = th.zeros(n_actions, k, device=self.device)
+        self._has_direction = th.zeros(n_actions, device=self.device)
         for action, vector in self.interpretability_directions.items():
-            directions[int(action)] = th.as_tensor(vector, dtype=th.float32)
-        return directions
-
-    @property
-    def _has_direction(self) -> th.Tensor:
-        assert self.interpretability_directions is not None
-        mask = th.zeros(int(self.action_space.n), device=self.device)  # type: ignore[attr-defined]
-        mask[[int(a) for a in self.interpretability_directions]] = 1.0
-        return mask
+            self._directions[int(action)] = th.as_tensor(vector, dtype=th.float32)
+            self._has_direction[int(action)] = 1.0
 
     def _optimizer_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
         optimizer.zero_grad()
@@ -510,7 +507,16 @@ class CRAR(OffPolicyAlgorithm):
         return self
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "encoder", "q_net", "encoder_target", "q_net_target", "term_optimizers"]
+        return [
+            *super()._excluded_save_params(),
+            "encoder",
+            "q_net",
+            "encoder_target",
+            "q_net_target",
+            "term_optimizers",
+            "_directions",
+            "_has_direction",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
