@@ -4,26 +4,38 @@ Catcher with the paper's settings: online, random behaviour policy, replay memor
 Trains CRAR on ``CRAR/Catcher-v0`` (SPEC.md §2 hyperparameters: RMSprop lr 5e-4 x 0.9 every 2000 gradient steps,
 batch 32, discount 0.9, target refresh every 1000 gradient steps, β = 0.2), writes TensorBoard logs, evaluates the
 greedy policy (D = 0) and the planning policy (D = 1) during training, and at the end prints the catch rate over
-200 episodes. Results go to ``results/catcher.json`` (``results/catcher_quick.json`` with ``--quick``).
+200 episodes. Results go to ``results/catcher.json`` (``results/catcher_quick.json`` with ``--quick``), with two
+figures beside it: ``<name>_representation.png``, the 3-D abstract state of every state (the paper's Fig. 6), and
+``<name>_losses.png``, every loss term against training steps (the paper's Fig. 5), read from the run's
+``progress.csv`` (logged with the TensorBoard events in ``--tensorboard-log``/<name>).
 
     python examples/catcher.py            # 50k steps, the paper's setting
     python examples/catcher.py --quick    # a minutes-long run
 """
 
 import argparse
+import csv
 import json
 import platform
 import subprocess
 import time
 from pathlib import Path
 
-import numpy as np
-import torch as th
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
+import matplotlib
 
-from sb3_crar import CRAR
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch as th  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.logger import configure  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
+
+from sb3_crar import CRAR  # noqa: E402
+from sb3_crar.plotting import save_abstract_state_figure  # noqa: E402
 
 
 def catch_rate(model: CRAR, n_episodes: int, depth: int, seed: int) -> float:
@@ -71,6 +83,35 @@ class CatchRateCallback(BaseCallback):
         return True
 
 
+def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
+    """
+    Every logged loss term (``train/*_loss``) and the total against environment steps, symlog scale (the paper's Fig. 5).
+
+    :param progress_csv: the run's ``progress.csv`` (SB3's CSV logger)
+    :param path: the PNG to write
+    :param title: the figure's title
+    :return: ``path``
+    """
+    with open(progress_csv, newline="") as file:
+        rows = list(csv.DictReader(file))
+    columns = sorted(c for c in rows[0] if c.startswith("train/") and c.endswith("loss"))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for column in columns:
+        points = np.array([(float(r["time/total_timesteps"]), float(r[column])) for r in rows if r.get(column)])
+        label = "total (weighted sum)" if column == "train/loss" else column.removeprefix("train/")
+        ax.plot(points[:, 0], points[:, 1], label=label, lw=1)
+    ax.set_yscale("symlog", linthresh=1e-4)  # log scale that still shows the exact zeros of L_d2
+    ax.set_xlabel("environment steps (= gradient steps)")
+    ax.set_ylabel("loss (mean over the logging interval)")
+    ax.set_title(title)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timesteps", type=int, default=50_000, help="environment steps (= gradient steps)")
@@ -106,15 +147,39 @@ def main() -> None:
         loss_mode=args.loss_mode,
         planning_depth=0,
         policy_kwargs=dict(latent_dim=3),
-        tensorboard_log=args.tensorboard_log,
         seed=args.seed,
         verbose=0,
     )
+    name = Path(args.output).stem
+    log_dir = Path(args.tensorboard_log) / name
+    model.set_logger(configure(str(log_dir), ["csv", "tensorboard"]))
     history: list = []
     start = time.perf_counter()
     model.learn(args.timesteps, callback=CatchRateCallback(args.eval_freq, 50, history), tb_log_name="CRAR")
     train_seconds = time.perf_counter() - start
     final = {f"catch_rate_d{d}": catch_rate(model, args.eval_episodes, d, seed=12345) for d in (0, 1)}
+    env = model.get_env()
+    assert isinstance(env, DummyVecEnv)
+    observations, states = env.envs[0].unwrapped.enumerate_states()  # type: ignore[attr-defined]
+    labels = ["ball left" if col == 0 else "ball right" for col in states[:, 1]]
+    figures = {
+        "representation": str(
+            save_abstract_state_figure(
+                Path(args.output).with_name(f"{name}_representation.png"),
+                model.policy,
+                observations,
+                labels,
+                title=f"catcher, 3-D abstract states after {args.timesteps} steps",
+            )
+        ),
+        "losses": str(
+            save_loss_figure(
+                log_dir / "progress.csv",
+                Path(args.output).with_name(f"{name}_losses.png"),
+                f"catcher, losses, seed {args.seed}",
+            )
+        ),
+    }
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {
         "command": "python examples/catcher.py" + (" --quick" if args.quick else f" --timesteps {args.timesteps}"),
@@ -126,6 +191,7 @@ def main() -> None:
         **final,
         "history": [{"timestep": t, "catch_rate_d0": a, "catch_rate_d1": b} for t, a, b in history],
         "train_wall_seconds": round(train_seconds, 1),
+        "figures": figures,
         "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads",
         "commit": commit,
     }

@@ -157,6 +157,7 @@ def main() -> None:
             history: list[dict] = []
             model.learn_offline(args.gradient_steps, callback=ScoreCallback(args.eval_freq, policies, history))
             runs[f"{kind}_seed{seed}"] = {"history": history, "wall_seconds": round(time.perf_counter() - start, 1)}
+            model.save(out / f"{kind}_seed{seed}.zip")  # the trained agent, e.g. for examples/transfer.py
     names = [name for name, _, _ in crar_policies] + ["ddqn"]
     summary = {}
     for name in names:

@@ -6,7 +6,9 @@ each variant and measures how well the 2-D abstract states keep the maze's layou
 
 - ``crar``: every loss (the reward, discount and Q losses are trivial here: r = 0 everywhere);
 - ``interpretability``: plus L_interpr with v(a0) = [1, 0] (action 0 moves the first feature up), α_interpr = α/2;
-- ``no_Ld``: without the representation loss L_d (L_d1, L'_d1, L_d2 weights 0): the paper reports a collapse.
+- ``no_Ld``: without the representation loss L_d (L_d1, L'_d1, L_d2 weights 0): the paper reports a collapse;
+- ``autoencoder``: without L_d but with an auto-encoder (reconstruction) loss in its place (a decoder from the
+  abstract state back to the image): the paper's appendix reports that this does not keep the states apart either.
 
 For each variant: trustworthiness of the abstract states against the true grid coordinates, the accuracy of the
 predicted transitions (nearest encoded state = the true next state), the spread (collapse measure), and a figure.
@@ -38,6 +40,7 @@ VARIANTS: dict[str, dict] = {
     "crar": {},
     "interpretability": {"interpretability_directions": {0: [1.0, 0.0]}, "loss_weights": {"interpretability": 0.5}},
     "no_Ld": {"loss_weights": NO_LD},
+    "autoencoder": {"loss_weights": {**NO_LD, "reconstruction": 1.0}},
 }
 
 
@@ -107,7 +110,7 @@ def main() -> None:
             buffer_size=args.transitions,
             learning_rate=5e-4,
             lr_decay_factor=0.9,
-            lr_decay_interval=5000,
+            lr_decay_interval=2000,  # the paper: -10 % every 2000 training steps
             batch_size=32,
             policy_kwargs=dict(latent_dim=2),
             seed=args.seed,

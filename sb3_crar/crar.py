@@ -18,7 +18,9 @@ from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy
 SelfCRAR = TypeVar("SelfCRAR", bound="CRAR")
 
 #: Weight of each loss term. ``successive_pairs`` is β; ``interpretability`` is α_interpr / α (used only when
-#: ``interpretability_directions`` is given). A weight of 0 switches the term off (it is then not even computed).
+#: ``interpretability_directions`` is given). ``reconstruction`` is the auto-encoder loss of the paper's ablation (off
+#: by default; a positive weight gives the policy a decoder). A weight of 0 switches the term off (it is then not
+#: even computed).
 DEFAULT_LOSS_WEIGHTS: dict[str, float] = {
     "mf": 1.0,
     "reward": 1.0,
@@ -28,6 +30,7 @@ DEFAULT_LOSS_WEIGHTS: dict[str, float] = {
     "successive_pairs": 0.2,
     "ball": 1.0,
     "interpretability": 0.5,
+    "reconstruction": 0.0,
 }
 
 LOSS_MODES = ("sum", "separate")
@@ -227,6 +230,7 @@ class CRAR(OffPolicyAlgorithm):
                 setattr(self, f"_{name}", self.__dict__.pop(name))
         self.policy_kwargs = {
             **self.policy_kwargs,
+            "decoder": self.policy_kwargs.get("decoder", False) or self.loss_weights.get("reconstruction", 0.0) > 0,
             "planning_depth": self._planning_depth,
             "planning_branching": self._planning_branching,
         }
@@ -352,6 +356,8 @@ class CRAR(OffPolicyAlgorithm):
             out["successive_pairs"] = losses.distinct_states_loss(x, x_next, self.distance_constant)
         if "ball" in terms:
             out["ball"] = losses.ball_loss(x)
+        if "reconstruction" in terms:
+            out["reconstruction"] = losses.reconstruction_loss(policy.decode(x), policy.preprocess(data.observations))
         return out
 
     def _build_directions(self) -> None:

@@ -135,3 +135,15 @@ def interpretability_loss(
     target = directions[actions[selected]]
     cosine = (change * target).sum(dim=1) / (change.norm(dim=1) * target.norm(dim=1) + eps)
     return -cosine.mean()
+
+
+def reconstruction_loss(decoded: th.Tensor, observations: th.Tensor) -> th.Tensor:
+    """
+    L_ae(θe, θd) = ‖d(e(s; θe); θd) − s‖² / n: the auto-encoder loss of the paper's ablation (appendix), used in
+    place of L_d to show that reconstruction does not keep abstract states apart.
+
+    :param decoded: d(e(s)), shape ``(batch, *obs_shape)``
+    :param observations: s as the encoder sees it (preprocessed, images in [0, 1]), same shape
+    :return: the mean squared error over the features and the batch
+    """
+    return F.mse_loss(decoded, observations)

@@ -36,6 +36,8 @@ DEFAULT_NET_ARCH: dict[str, list[int]] = {
     "q": [20, 50, 20],
     # dense layers after the convolutional head of the structured reward/discount/Q heads
     "structured_head": [200, 50, 20],
+    # the optional decoder of the auto-encoder ablation (the encoder's dense layers, mirrored)
+    "decoder": [10, 50, 100, 200],
 }
 
 
@@ -240,6 +242,21 @@ def make_scalar_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[
     return ActionConditionedHead(latent_shape, n_actions, body)
 
 
+def make_decoder(latent_shape: tuple[int, ...], observation_space: spaces.Space, hidden: list[int]) -> nn.Module:
+    """
+    d(x): dense layers from the (flattened) abstract state to the observation, for the auto-encoder ablation.
+
+    :param latent_shape: shape of the abstract state
+    :param observation_space: the observation space (the output has its shape)
+    :param hidden: hidden sizes of the dense layers
+    :return: the decoder
+    """
+    shape = observation_space.shape or (int(spaces.utils.flatdim(observation_space)),)
+    return nn.Sequential(
+        nn.Flatten(), create_mlp(int(np.prod(latent_shape)), hidden, int(np.prod(shape))), nn.Unflatten(1, tuple(shape))
+    )
+
+
 def make_q_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[int]) -> nn.Module:
     """
     Q(x, ·): one value per action.
@@ -265,7 +282,7 @@ class CRARPolicy(BasePolicy):
     :param latent_dim: number of features of a vector abstract state
     :param latent_channels: if set, a structured abstract state with this many channels (``CnnPolicy`` only)
     :param net_arch: hidden layer sizes per part, keys among ``encoder``, ``transition``, ``reward``, ``discount``,
-        ``q`` and ``structured_head``; missing keys take the paper's sizes
+        ``q``, ``structured_head`` and ``decoder``; missing keys take the paper's sizes
     :param planning_depth: planning depth D used to act
     :param planning_branching: actions expanded per tree level (see :func:`sb3_crar.planning.resolve_branching`)
     :param features_extractor_class: the encoder class (a ``BaseFeaturesExtractor`` taking ``latent_dim``,
@@ -274,6 +291,8 @@ class CRARPolicy(BasePolicy):
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, RMSprop by default (as the paper)
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param decoder: also build a decoder d(x) to the observation (the auto-encoder ablation's reconstruction loss;
+        CRAR sets it when ``loss_weights["reconstruction"] > 0``)
     """
 
     def __init__(
@@ -291,6 +310,7 @@ class CRARPolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
         optimizer_kwargs: dict[str, Any] | None = None,
+        decoder: bool = False,
     ):
         if not isinstance(action_space, spaces.Discrete):
             raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
@@ -323,6 +343,7 @@ class CRARPolicy(BasePolicy):
         self._user_net_arch = net_arch
         self.planning_depth = planning_depth
         self.planning_branching = planning_branching
+        self.with_decoder = bool(decoder)
         self._build(lr_schedule)
 
     # -- planning settings, validated on every change --------------------------------------------------------------
@@ -375,6 +396,9 @@ class CRARPolicy(BasePolicy):
             self.latent_shape, n_act, arch["structured_head"] if structured else arch["discount"]
         )
         self.q_net = make_q_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["q"])
+        self.decoder_net: nn.Module | None = None
+        if self.with_decoder:
+            self.decoder_net = make_decoder(self.latent_shape, self.observation_space, arch["decoder"])
         self.encoder_target = self._make_encoder()
         self.q_net_target = make_q_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["q"])
         self.to(self.device)
@@ -387,9 +411,13 @@ class CRARPolicy(BasePolicy):
             self.online_parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
 
+    def _online_modules(self) -> list[nn.Module]:
+        modules = [self.encoder, self.transition_net, self.reward_net, self.discount_net, self.q_net]
+        return modules if self.decoder_net is None else [*modules, self.decoder_net]
+
     def online_parameters(self) -> Iterator[nn.Parameter]:
-        """The trained parameters: encoder and all heads (not the target networks)."""
-        for module in (self.encoder, self.transition_net, self.reward_net, self.discount_net, self.q_net):
+        """The trained parameters: encoder, all heads and the decoder if any (not the target networks)."""
+        for module in self._online_modules():
             yield from module.parameters()
 
     def online_target_sources(self) -> Iterator[nn.Parameter]:
@@ -439,6 +467,19 @@ class CRARPolicy(BasePolicy):
         """Q(x, ·; θQ), shape ``(batch, n_actions)``."""
         return self.q_net(x)
 
+    def decode(self, x: th.Tensor) -> th.Tensor:
+        """
+        d(x): the observation reconstructed from the abstract state, in the preprocessed scale (images in [0, 1]);
+        only with ``decoder=True`` (the auto-encoder ablation).
+        """
+        if self.decoder_net is None:
+            raise ValueError("decoder: this policy has no decoder; create it with policy_kwargs=dict(decoder=True)")
+        return self.decoder_net(x)
+
+    def preprocess(self, obs: PyTorchObs) -> th.Tensor:
+        """The observations as the encoder sees them (images scaled to [0, 1]): the auto-encoder's target."""
+        return self._preprocess(obs)
+
     def q_values_target(self, x: th.Tensor) -> th.Tensor:
         """Q(x, ·; θQ⁻) of the target network."""
         return self.q_net_target(x)
@@ -462,7 +503,7 @@ class CRARPolicy(BasePolicy):
 
         :param mode: if true, set to training mode, else set to evaluation mode
         """
-        for module in (self.encoder, self.transition_net, self.reward_net, self.discount_net, self.q_net):
+        for module in self._online_modules():
             module.train(mode)
         self.training = mode
 
@@ -480,6 +521,7 @@ class CRARPolicy(BasePolicy):
                 optimizer_kwargs=self.optimizer_kwargs,
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
+                decoder=self.with_decoder,
             )
         )
         return data
@@ -505,6 +547,8 @@ class CnnPolicy(CRARPolicy):
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, RMSprop by default
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param decoder: also build a decoder d(x) to the observation (the auto-encoder ablation's reconstruction loss;
+        CRAR sets it when ``loss_weights["reconstruction"] > 0``)
     """
 
     def __init__(
@@ -522,6 +566,7 @@ class CnnPolicy(CRARPolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
         optimizer_kwargs: dict[str, Any] | None = None,
+        decoder: bool = False,
     ):
         is_3d_box = isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 3
         if features_extractor_class is CRARCnnEncoder and not (
@@ -545,4 +590,5 @@ class CnnPolicy(CRARPolicy):
             normalize_images,
             optimizer_class,
             optimizer_kwargs,
+            decoder,
         )

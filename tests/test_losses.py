@@ -118,3 +118,37 @@ def test_interpretability_term_is_computed_only_with_directions():
     model = CRAR("MlpPolicy", "CartPole-v1", interpretability_directions={0: [1.0, 0.0]}, **kwargs)
     model.learn(20)
     assert "interpretability" in model.compute_losses(model.replay_buffer.sample(4))
+
+
+def test_reconstruction_loss():
+    decoded = th.tensor([[0.0, 1.0], [0.5, 0.5]])
+    observations = th.tensor([[0.0, 0.0], [1.0, 0.5]])
+    assert losses.reconstruction_loss(decoded, observations).item() == pytest.approx((1.0 + 0.25) / 4)
+
+
+def test_reconstruction_weight_builds_a_decoder_and_trains_it(tmp_path):
+    kwargs = dict(buffer_size=100, learning_starts=0, seed=0)
+    model = CRAR("MlpPolicy", "CartPole-v1", **kwargs)
+    assert model.policy.decoder_net is None
+    model.learn(20)
+    assert "reconstruction" not in model.compute_losses(model.replay_buffer.sample(4))
+    with pytest.raises(ValueError, match="decoder"):
+        model.policy.decode(th.zeros(1, 3))
+    weights = {"random_pairs": 0.0, "successive_pairs": 0.0, "ball": 0.0, "reconstruction": 1.0}
+    model = CRAR("MlpPolicy", "CartPole-v1", loss_weights=weights, **kwargs)
+    assert model.policy.decoder_net is not None
+    model.learn(20)
+    data = model.replay_buffer.sample(8)
+    assert model.policy.decode(model.policy.encode(data.observations)).shape == data.observations.shape
+    terms = model.compute_losses(data, ["reconstruction"])
+    model.policy.optimizer.zero_grad()
+    terms["reconstruction"].backward()
+    for module in (model.policy.decoder_net, model.policy.encoder):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in module.parameters())
+    decoder_ids = {id(p) for p in model.policy.decoder_net.parameters()}
+    assert decoder_ids <= {id(p) for p in model.policy.online_parameters()}
+    model.save(tmp_path / "ae.zip")
+    loaded = CRAR.load(tmp_path / "ae.zip")
+    assert loaded.policy.decoder_net is not None
+    for p, q in zip(model.policy.decoder_net.parameters(), loaded.policy.decoder_net.parameters(), strict=True):
+        assert th.equal(p, q)
