@@ -16,8 +16,9 @@ import gymnasium
 from .catcher import CatcherEnv
 from .key_maze import KeyMazeEnv
 from .simple_maze import SimpleMazeEnv
+from .wrappers import NegativeImage
 
-__all__ = ["CatcherEnv", "KeyMazeEnv", "SimpleMazeEnv"]
+__all__ = ["CatcherEnv", "KeyMazeEnv", "NegativeImage", "SimpleMazeEnv"]
 
 _ENTRY_POINTS = {
     "CRAR/SimpleMaze-v0": "crar_envs.simple_maze:SimpleMazeEnv",

@@ -98,6 +98,8 @@ def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for column in columns:
         points = np.array([(float(r["time/total_timesteps"]), float(r[column])) for r in rows if r.get(column)])
+        if len(points) == 0:
+            continue
         label = "total (weighted sum)" if column == "train/loss" else column.removeprefix("train/")
         ax.plot(points[:, 0], points[:, 1], label=label, lw=1)
     ax.set_yscale("symlog", linthresh=1e-4)  # log scale that still shows the exact zeros of L_d2

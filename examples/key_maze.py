@@ -87,11 +87,13 @@ class ScoreCallback(BaseCallback):
     :param eval_freq: gradient steps between two scores
     :param policies: the policies to score
     :param history: receives ``{"gradient_steps": k, name: score, ...}`` rows
+    :param n_steps: test steps per score
     """
 
-    def __init__(self, eval_freq: int, policies: list[tuple[str, int, bool]], history: list[dict]):
+    def __init__(self, eval_freq: int, policies: list[tuple[str, int, bool]], history: list[dict], n_steps: int = 200):
         super().__init__()
         self.eval_freq = eval_freq
+        self.n_steps = n_steps
         self.policies = policies
         self.history = history
 
@@ -101,7 +103,7 @@ class ScoreCallback(BaseCallback):
             assert isinstance(model, CRAR)
             row: dict = {"gradient_steps": self.n_calls}
             for name, depth, model_based in self.policies:
-                row[name] = score(model, depth, model_based, seed=self.n_calls)
+                row[name] = score(model, depth, model_based, n_steps=self.n_steps, seed=self.n_calls)
                 self.logger.record(f"eval/score_{name}", row[name])
             self.history.append(row)
             print(" ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
@@ -134,6 +136,7 @@ def main() -> None:
     parser.add_argument("--gradient-steps", type=int, default=100_000)
     parser.add_argument("--transitions", type=int, default=200_000)
     parser.add_argument("--eval-freq", type=int, default=2000)
+    parser.add_argument("--eval-steps", type=int, default=200, help="test steps per score (the paper: 200)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--quick", action="store_true", help="3000 gradient steps, scored every 1000")
@@ -155,7 +158,9 @@ def main() -> None:
             start = time.perf_counter()
             collect_random_transitions(model, args.transitions)  # a new maze only once all its keys are taken
             history: list[dict] = []
-            model.learn_offline(args.gradient_steps, callback=ScoreCallback(args.eval_freq, policies, history))
+            model.learn_offline(
+                args.gradient_steps, callback=ScoreCallback(args.eval_freq, policies, history, args.eval_steps)
+            )
             runs[f"{kind}_seed{seed}"] = {"history": history, "wall_seconds": round(time.perf_counter() - start, 1)}
             model.save(out / f"{kind}_seed{seed}.zip")  # the trained agent, e.g. for examples/transfer.py
     names = [name for name, _, _ in crar_policies] + ["ddqn"]
@@ -171,6 +176,7 @@ def main() -> None:
         "transitions": args.transitions,
         "gradient_steps": args.gradient_steps,
         "eval_freq": args.eval_freq,
+        "eval_steps": args.eval_steps,
         "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
         "summary": summary,
         "runs": runs,

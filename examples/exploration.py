@@ -1,0 +1,305 @@
+"""
+The paper's exploration experiment (section "Discussion", appendix "app:laby"): the simple maze with its top part
+never visited in the data, then novelty-seeking planning in the 2-D abstract space.
+
+1. Data: 5000 transitions of a uniformly random policy starting at the doorway, episodes of 500 steps, except that
+   every transition into the top part (rows ``--top-rows`` of the 8 x 8 grid, by default rows 1 and 2, the two
+   upper rows of free cells of both rooms: 10 of the 31 cells) is discarded and a new episode starts.
+2. Training: CRAR offline on that data, with the settings of ``examples/simple_maze.py`` (CnnPolicy, a 2-D abstract
+   state, learning rate 5e-4 decayed by 10 % every 2000 gradient steps as in the paper's appendix, batch 32).
+3. Exploration: ``--episodes`` episodes of ``--explore-steps`` steps from the doorway with
+
+   - ``novelty``: at every step, the first action of the action sequence of length ``--depth`` whose predicted
+     final abstract state is farthest (L2) from every known abstract state (:func:`sb3_crar.exploration.novelty_plan`);
+     the known states are the encodings of the dataset's observations plus those of the states visited so far in
+     the episode. Planner and maze are deterministic, so its episodes are all the same;
+   - ``novelty_epsilon``: the same planner, with a uniformly random action with probability ``--epsilon``;
+   - ``random``: uniformly random actions.
+
+   For each: the number of distinct top-part cells reached (mean over episodes) and the fraction of episodes that
+   reach the top part.
+
+Results in ``results/exploration[_quick]/``: ``results.json`` and ``abstract_states.png`` (every cell's abstract
+state, the top-part cells marked as unseen, with the path of the first ``novelty`` episode).
+
+    python examples/exploration.py            # 100k gradient steps, the paper's length
+    python examples/exploration.py --quick    # 3000 gradient steps
+"""
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import matplotlib
+
+matplotlib.use("Agg")  # no display needed
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch as th  # noqa: E402
+from crar_envs import SimpleMazeEnv  # noqa: E402
+from crar_envs.grid import AGENT  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+
+from sb3_crar import CRAR  # noqa: E402
+from sb3_crar.exploration import novelty, novelty_plan  # noqa: E402
+from sb3_crar.metrics import encode_observations, predicted_next_states, transition_accuracy  # noqa: E402
+from sb3_crar.offline import collect_random_transitions  # noqa: E402
+from sb3_crar.plotting import abstract_state_figure  # noqa: E402
+from sb3_crar.policies import CRARPolicy  # noqa: E402
+
+Cell = tuple[int, int]
+
+
+def agent_cells(observations: np.ndarray) -> list[Cell]:
+    """
+    The agent's cell in each simple-maze observation.
+
+    :param observations: ``uint8`` images ``(N, 1, 48, 48)``
+    :return: (row, col) of the agent in each image
+    """
+    cells = observations[:, 0, :: SimpleMazeEnv.CELL_PX, :: SimpleMazeEnv.CELL_PX]
+    return [tuple(int(v) for v in np.argwhere(grid == AGENT)[0]) for grid in cells]  # type: ignore[misc]
+
+
+def run_episode(maze: SimpleMazeEnv, choose: Callable[[np.ndarray], int], steps: int) -> tuple[list[Cell], list[np.ndarray]]:
+    """
+    One episode from the doorway.
+
+    :param maze: the (unwrapped) maze
+    :param choose: the policy, from the current observation to an action; called once per step
+    :param steps: number of steps
+    :return: the cells visited (the start included) and their observations
+    """
+    obs, info = maze.reset()
+    cells, observations = [tuple(info["agent_pos"])], [obs]
+    for _ in range(steps):
+        obs, _, _, _, info = maze.step(choose(obs))
+        cells.append(tuple(info["agent_pos"]))
+        observations.append(obs)
+    return cells, observations  # type: ignore[return-value]
+
+
+def novelty_chooser(
+    policy: CRARPolicy,
+    known: th.Tensor,
+    depth: int,
+    along_path: bool,
+    epsilon: float,
+    rng: np.random.Generator,
+    log: list[dict[str, Any]] | None = None,
+) -> Callable[[np.ndarray], int]:
+    """
+    The novelty planner as a policy for one episode: the known set grows with every state it sees.
+
+    :param policy: the trained CRAR policy
+    :param known: encodings of the dataset's observations, ``(K, 2)``
+    :param depth: length of the planned action sequences
+    :param along_path: score a sequence by its most novel predicted state instead of its last one
+    :param epsilon: probability of a uniformly random action instead of the planned one
+    :param rng: generator of the random actions
+    :param log: if given, every decision is appended to it: the action and whether it was planned, and the best
+        novelty of each first action
+    :return: the policy
+    """
+    seen: list[th.Tensor] = []
+
+    def choose(obs: np.ndarray) -> int:
+        with th.no_grad():
+            x = policy.encode(th.as_tensor(obs[None], device=policy.device))
+        seen.append(x)
+        if epsilon > 0 and rng.random() < epsilon:
+            action = int(rng.integers(policy.n_actions))
+            if log is not None:
+                log.append({"action": action, "planned": False})
+            return action
+        actions, scores = novelty_plan(policy, x, th.cat([known, *seen]), depth, along_path=along_path)
+        if log is not None:
+            log.append({"action": int(actions[0]), "planned": True, "scores": [round(v, 4) for v in scores[0].tolist()]})
+        return int(actions[0])
+
+    return choose
+
+
+def summarize(episodes: list[list[Cell]], top_rows: set[int]) -> dict[str, Any]:
+    """
+    :param episodes: the cells visited in each episode
+    :param top_rows: the rows of the top part
+    :return: top-part cells reached per episode and their mean, the fraction of episodes reaching the top part, the
+        first step at which each episode reached it (``None``: never), distinct cells per episode
+    """
+    top_cells = [len({c for c in cells if c[0] in top_rows}) for cells in episodes]
+    first_top = [next((t for t, c in enumerate(cells) if c[0] in top_rows), None) for cells in episodes]
+    return {
+        "top_cells_mean": float(np.mean(top_cells)),
+        "reach_fraction": float(np.mean([n > 0 for n in top_cells])),
+        "top_cells_per_episode": top_cells,
+        "first_top_step_per_episode": first_top,
+        "distinct_cells_mean": float(np.mean([len(set(cells)) for cells in episodes])),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--gradient-steps", type=int, default=100_000)
+    parser.add_argument("--transitions", type=int, default=5000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--quick", action="store_true", help="3000 gradient steps")
+    parser.add_argument("--top-rows", type=int, nargs="+", default=[1, 2], help="grid rows of the unexplored top part")
+    parser.add_argument("--explore-steps", type=int, default=100, help="steps per exploration episode")
+    parser.add_argument("--episodes", type=int, default=10, help="exploration episodes per policy")
+    parser.add_argument("--depth", type=int, default=3, help="length of the novelty planner's action sequences")
+    parser.add_argument("--along-path", action="store_true", help="score a sequence by its most novel predicted state")
+    parser.add_argument("--epsilon", type=float, default=0.1, help="random-action probability of novelty_epsilon")
+    parser.add_argument("--output-dir", default=None)
+    args = parser.parse_args()
+    if args.quick:
+        args.gradient_steps = 3000
+    out = Path(args.output_dir or ("results/exploration_quick" if args.quick else "results/exploration"))
+    out.mkdir(parents=True, exist_ok=True)
+    if args.threads > 0:
+        th.set_num_threads(args.threads)
+    top_rows = set(args.top_rows)
+    run_start = time.perf_counter()
+
+    # 1. Data: random transitions, none into the top part.
+    env = make_vec_env("CRAR/SimpleMaze-v0", n_envs=1, seed=args.seed, env_kwargs=dict(max_episode_steps=500))
+    model = CRAR(
+        "CnnPolicy",
+        env,
+        buffer_size=args.transitions,
+        learning_rate=5e-4,
+        lr_decay_factor=0.9,
+        lr_decay_interval=2000,
+        batch_size=32,
+        policy_kwargs=dict(latent_dim=2),
+        seed=args.seed,
+    )
+    counts = {"steps": 0, "rejected": 0}
+
+    def accept(info: dict[str, Any]) -> bool:
+        counts["steps"] += 1
+        ok = info["agent_pos"][0] not in top_rows
+        counts["rejected"] += not ok
+        return ok
+
+    collect_random_transitions(model, args.transitions, accept=accept)
+    buffer = model.replay_buffer
+    assert buffer is not None
+    size = buffer.size()
+    data_obs = np.unique(np.concatenate([buffer.observations[:size, 0], buffer.next_observations[:size, 0]]), axis=0)
+    data_cells = agent_cells(data_obs)
+
+    # 2. Training, offline.
+    start = time.perf_counter()
+    model.learn_offline(args.gradient_steps)
+    train_seconds = time.perf_counter() - start
+    policy = model.policy
+    assert isinstance(policy, CRARPolicy)
+    policy.set_training_mode(False)
+
+    # 3. Exploration from the doorway.
+    known = th.as_tensor(encode_observations(policy, data_obs), device=policy.device)
+    maze = gym.make("CRAR/SimpleMaze-v0", max_episode_steps=None).unwrapped
+    assert isinstance(maze, SimpleMazeEnv)
+    n_actions = int(maze.action_space.n)
+    Log = list[dict[str, Any]] | None
+    choosers: dict[str, Callable[[np.random.Generator, Log], Callable[[np.ndarray], int]]] = {
+        "novelty": lambda rng, log: novelty_chooser(policy, known, args.depth, args.along_path, 0.0, rng, log),
+        "novelty_epsilon": lambda rng, log: novelty_chooser(policy, known, args.depth, args.along_path, args.epsilon, rng),
+        "random": lambda rng, log: lambda obs: int(rng.integers(n_actions)),
+    }
+    policies: dict[str, Any] = {}
+    first_path: list[np.ndarray] = []
+    first_cells: list[Cell] = []
+    decisions: list[dict[str, Any]] = []
+    for name, make_chooser in choosers.items():
+        rng = np.random.default_rng(args.seed)  # one generator per policy: each policy's episodes are reproducible
+        episodes = []
+        for episode in range(args.episodes):
+            first = name == "novelty" and episode == 0
+            cells, observations = run_episode(maze, make_chooser(rng, decisions if first else None), args.explore_steps)
+            episodes.append(cells)
+            if first:
+                first_path, first_cells = observations, cells
+        policies[name] = summarize(episodes, top_rows)
+        print(name, {k: v for k, v in policies[name].items() if k.endswith("mean") or k == "reach_fraction"}, flush=True)
+
+    # The model's predicted transitions against the true ones, on the seen cells and at the doorway.
+    all_obs, states = maze.enumerate_states()
+    unseen = np.array([row in top_rows for row in states[:, 0]])
+    x_all = th.as_tensor(encode_observations(policy, all_obs), device=policy.device)
+    index = {tuple(s): i for i, s in enumerate(states.tolist())}
+    next_index = np.zeros((len(states), n_actions), dtype=int)
+    for i, state in enumerate(states.tolist()):
+        for action in range(n_actions):
+            maze.set_state(tuple(state))
+            next_index[i, action] = index[tuple(maze.step(action)[4]["agent_pos"])]
+    predicted = np.stack([predicted_next_states(policy, all_obs, a) for a in range(n_actions)], axis=1)  # (N, A, 2)
+    x_np = x_all.cpu().numpy()
+    door = index[SimpleMazeEnv.DOORWAY]
+    model_check = {
+        "transition_accuracy_seen": transition_accuracy(
+            predicted[~unseen].reshape(-1, 2), x_np, next_index[~unseen].reshape(-1)
+        ),
+        "doorway_prediction_error_per_action": np.linalg.norm(predicted[door] - x_np[next_index[door]], axis=1).tolist(),
+        "doorway_one_step_novelty_per_action": novelty(th.as_tensor(predicted[door]), known.cpu()).tolist(),
+    }
+
+    # The abstract states of every cell, the unseen ones marked, and the first novelty episode's path.
+    labels = ["top (unseen)" if row in top_rows else f"{maze.region(row, col)} (seen)" for row, col in states.tolist()]
+    fig = abstract_state_figure(
+        policy,
+        all_obs,
+        labels,
+        title=f"exploration: top rows {sorted(top_rows)} unseen, {args.gradient_steps} steps",
+        show_values=False,
+    )
+    path = encode_observations(policy, np.stack(first_path))
+    ax = fig.axes[0]
+    ax.plot(path[:, 0], path[:, 1], color="k", linewidth=1.2, marker=".", markersize=4, label="novelty episode 1")
+    ax.legend(loc="best", fontsize=8)
+    figure = out / "abstract_states.png"
+    fig.savefig(figure, dpi=110)
+    plt.close(fig)
+
+    results: dict[str, Any] = {
+        "command": shlex.join(["python", "examples/exploration.py", *sys.argv[1:]]),
+        "seed": args.seed,
+        "transitions": args.transitions,
+        "gradient_steps": args.gradient_steps,
+        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
+        "top_rows": sorted(top_rows),
+        "explore_steps": args.explore_steps,
+        "episodes": args.episodes,
+        "depth": args.depth,
+        "along_path": args.along_path,
+        "epsilon": args.epsilon,
+        "dataset": {
+            "env_steps": counts["steps"],
+            "rejected": counts["rejected"],
+            "cells": len(set(data_cells)),
+            "top_cells": sum(c[0] in top_rows for c in set(data_cells)),
+        },
+        "novelty_of_unseen_cells_mean": float(novelty(x_all[th.as_tensor(unseen)], known).mean()),
+        "novelty_of_seen_cells_mean": float(novelty(x_all[th.as_tensor(~unseen)], known).mean()),
+        "model_check": model_check,
+        "policies": policies,
+        "novelty_episode_1": {"cells": first_cells[:21], "decisions": decisions[:10]},
+        "train_wall_seconds": round(train_seconds, 1),
+        "run_wall_seconds": round(time.perf_counter() - run_start, 1),
+        "figure": str(figure),
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

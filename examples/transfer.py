@@ -1,0 +1,328 @@
+"""
+The paper's transfer experiment (appendix "Illustration of transfer learning", Fig. 10), offline.
+
+1. Phase 1: random transitions fill the replay buffer; CRAR trains on them with no environment step and is scored
+   every ``--eval-freq`` gradient steps.
+2. The switch: every image becomes its negative (``255 - x``), in the replay buffer
+   (:func:`sb3_crar.transfer.negate_replay_buffer`) and in the environment (:class:`crar_envs.NegativeImage`).
+3. Two arms continue from the same phase-1 agent, each scored right after the switch and every ``--eval-freq``
+   gradient steps of training on the negatives:
+
+   - ``without``: training simply goes on; the agent must relearn;
+   - ``with``: first the transfer procedure (:func:`sb3_crar.transfer.fit_encoder`): the encoder alone is fitted
+     by MSE (learning rate 5e-4) so that 100 distinct negative images of the buffer map to the abstract states the
+     phase-1 encoder gave their positive twins (80 for training, 20 held out for validation); the transition,
+     reward, discount and Q networks are kept.
+
+The score is, on the key maze, the mean episode return on a fixed seeded set of held-out test mazes (50-step
+episodes, 90 % planned and 10 % random actions as in the paper) and, on the catcher, the catch rate (fraction of
+episodes with a positive return) of the deterministic policy on a fixed seeded set of test episodes. Both arms
+play the same test episodes. Results in ``results/transfer[_quick]/``: ``results.json`` and ``scores.png``.
+
+The paper's setting is the key maze (250 epochs of 2000 gradient steps before the switch, 250 after, on 2x10^5
+random transitions; days on 2 CPU cores); the defaults are that setting:
+
+    python examples/transfer.py --env CRAR/KeyMaze-v0 --transitions 200000 --gradient-steps 500000 \\
+        --after-steps 500000 --eval-freq 2000
+
+A key-maze agent does not learn within minutes (3000 gradient steps score like a random walk, see
+``examples/key_maze.py``), so ``--quick`` runs the same experiment on the catcher, where offline training learns
+in a few thousand gradient steps (about a quarter of an hour on one CPU thread):
+
+    python examples/transfer.py --quick --threads 1
+"""
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch as th  # noqa: E402
+from crar_envs import NegativeImage  # noqa: E402
+from crar_envs.wrappers import negative  # noqa: E402
+from stable_baselines3.common.buffers import ReplayBuffer  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.vec_env import VecEnv  # noqa: E402
+
+from sb3_crar import CRAR  # noqa: E402
+from sb3_crar.offline import collect_random_transitions  # noqa: E402
+from sb3_crar.transfer import fit_encoder, negate_replay_buffer  # noqa: E402
+
+KEY_MAZE = "CRAR/KeyMaze-v0"
+CATCHER = "CRAR/Catcher-v0"
+#: Seed of the test episodes (held-out mazes on the key maze), the same at every scoring.
+TEST_SEED = 10_000
+#: The transfer procedure of the paper: 100 image pairs, 80 to train on, 20 held out; learning rate 5e-4.
+FIT_IMAGES, FIT_TRAIN, FIT_LEARNING_RATE = 100, 80, 5e-4
+#: The ``--quick`` run: the catcher.
+QUICK = dict(env=CATCHER, transitions=20_000, gradient_steps=3000, after_steps=1000, eval_freq=250, eval_episodes=100)
+
+
+def make_env(env_id: str, seed: int, negative_images: bool = False, test: bool = False) -> VecEnv:
+    """
+    One environment, its images negated or not.
+
+    :param env_id: ``CRAR/KeyMaze-v0`` or ``CRAR/Catcher-v0``
+    :param seed: seed of the environment
+    :param negative_images: show the negative images
+    :param test: a test environment (key maze: 50-step episodes; for data collection a maze lasts until its keys
+        are taken, as in ``examples/key_maze.py``)
+    :return: the vectorized environment
+    """
+    env_kwargs = {"max_episode_steps": 50 if test else None} if env_id == KEY_MAZE else None
+    wrapper = NegativeImage if negative_images else None
+    return make_vec_env(env_id, n_envs=1, seed=seed, env_kwargs=env_kwargs, wrapper_class=wrapper)
+
+
+def make_model(env_id: str, seed: int, buffer_size: int, depth: int) -> CRAR:
+    """
+    CRAR with the settings of ``examples/key_maze.py`` (structured 3x8x8 abstract state, β = 1) or of
+    ``examples/catcher.py`` (3-D abstract state, learning rate x 0.9 every 2000 gradient steps).
+
+    :param env_id: the environment
+    :param seed: seed of the agent and of its data-collection environment
+    :param buffer_size: replay buffer size
+    :param depth: planning depth D used to act
+    :return: the agent
+    """
+    if env_id == KEY_MAZE:
+        kwargs: dict[str, Any] = dict(loss_weights={"successive_pairs": 1.0}, policy_kwargs=dict(latent_channels=3))
+    else:
+        kwargs = dict(lr_decay_factor=0.9, lr_decay_interval=2000, policy_kwargs=dict(latent_dim=3))
+    return CRAR(
+        "CnnPolicy",
+        make_env(env_id, seed),
+        buffer_size=buffer_size,
+        learning_rate=5e-4,
+        batch_size=32,
+        gamma=0.9,
+        target_update_interval=1000,
+        planning_depth=depth,
+        seed=seed,
+        **kwargs,
+    )
+
+
+def score(model: CRAR, env_id: str, negative_images: bool, n_episodes: int) -> float:
+    """
+    The score on the fixed test episodes: key maze, mean episode return (10 % random actions); catcher, catch rate.
+
+    The global NumPy random state (used by the replay buffer's sampling) is saved and restored, so scoring does not
+    change the training that follows.
+
+    :param model: the agent, acting at its ``planning_depth``
+    :param env_id: the environment
+    :param negative_images: play on negative images
+    :param n_episodes: test episodes
+    :return: the score
+    """
+    env = make_env(env_id, TEST_SEED, negative_images, test=True)
+    state, exploration = np.random.get_state(), model.exploration_rate
+    np.random.seed(TEST_SEED)
+    model.action_space.seed(TEST_SEED)
+    model.exploration_rate = 0.1 if env_id == KEY_MAZE else 0.0
+    try:
+        returns, _ = evaluate_policy(
+            model, env, n_eval_episodes=n_episodes, deterministic=env_id != KEY_MAZE, return_episode_rewards=True
+        )
+    finally:
+        np.random.set_state(state)
+        model.exploration_rate = exploration
+        env.close()
+    values = np.asarray(returns, dtype=float)
+    return float(np.mean(values > 0) if env_id == CATCHER else np.mean(values))
+
+
+class ScoreCallback(BaseCallback):
+    """
+    Score the agent every ``eval_freq`` gradient steps (counted over the agent's whole life, ``_n_updates``).
+
+    :param eval_freq: gradient steps between two scores
+    :param scorer: the scoring function of the agent
+    :param history: receives ``{"gradient_steps": k, "score": s}`` rows
+    :param label: printed before each score
+    """
+
+    def __init__(self, eval_freq: int, scorer: Callable[[CRAR], float], history: list[dict[str, float]], label: str):
+        super().__init__()
+        self.eval_freq = eval_freq
+        self.scorer = scorer
+        self.history = history
+        self.label = label
+
+    def _on_step(self) -> bool:
+        model = self.model
+        assert isinstance(model, CRAR)
+        if model._n_updates % self.eval_freq == 0:
+            record(model, self.scorer, self.history, self.label)
+        return True
+
+
+def record(model: CRAR, scorer: Callable[[CRAR], float], history: list[dict[str, float]], label: str) -> None:
+    """Score the agent now and append ``{"gradient_steps", "score"}`` to ``history``."""
+    history.append({"gradient_steps": model._n_updates, "score": scorer(model)})
+    print(f"{label}: step {model._n_updates} score {history[-1]['score']:.3f}", flush=True)
+
+
+def distinct_observations(buffer: ReplayBuffer, n: int, rng: np.random.Generator) -> np.ndarray:
+    """
+    ``n`` distinct observations drawn uniformly among the distinct observations of the buffer.
+
+    :param buffer: the replay buffer
+    :param n: how many
+    :param rng: the random generator of the draw
+    :return: ``uint8`` array of shape ``(n, *observation_shape)``
+    """
+    obs_shape = buffer.obs_shape
+    stored = buffer.observations[: buffer.size()].reshape(-1, *obs_shape)
+    _, first = np.unique(stored.reshape(len(stored), -1), axis=0, return_index=True)
+    if len(first) < n:
+        raise ValueError(f"--transitions: the buffer holds {len(first)} distinct observations, {n} are needed for the fit")
+    return stored[rng.choice(np.sort(first), size=n, replace=False)].copy()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", choices=[KEY_MAZE, CATCHER], default=KEY_MAZE)
+    parser.add_argument("--transitions", type=int, default=200_000, help="random transitions in the replay buffer")
+    parser.add_argument("--gradient-steps", type=int, default=500_000, help="gradient steps before the switch")
+    parser.add_argument("--after-steps", type=int, default=500_000, help="gradient steps on negative images, per arm")
+    parser.add_argument("--eval-freq", type=int, default=2000, help="gradient steps between two scores")
+    parser.add_argument("--eval-episodes", type=int, default=None, help="episodes per score (20 key maze, 100 catcher)")
+    parser.add_argument("--depth", type=int, default=0, help="planning depth D the agent acts with (0: greedy)")
+    parser.add_argument("--fit-epochs", type=int, default=200, help="passes over the 80 training images of the fit")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--quick", action="store_true", help=f"the catcher: {QUICK}")
+    parser.add_argument("--output-dir", default=None, help="default: results/transfer[_quick]")
+    args = parser.parse_args()
+    if args.quick:
+        for key, value in QUICK.items():
+            setattr(args, key, value)
+    if args.eval_episodes is None:
+        args.eval_episodes = 20 if args.env == KEY_MAZE else 100
+    if args.threads > 0:
+        th.set_num_threads(args.threads)
+    out = Path(args.output_dir or ("results/transfer_quick" if args.quick else "results/transfer"))
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    wall: dict[str, float] = {}
+
+    def scorer(negative_images: bool) -> Callable[[CRAR], float]:
+        return lambda agent: score(agent, args.env, negative_images, args.eval_episodes)
+
+    # phase 1: the original images
+    model = make_model(args.env, args.seed, args.transitions, args.depth)
+    collect_random_transitions(model, args.transitions)
+    buffer = model.replay_buffer
+    assert buffer is not None
+    # the images of the transfer procedure, drawn now so that too small a buffer fails before any training
+    positives = distinct_observations(buffer, FIT_IMAGES, np.random.default_rng(args.seed))
+    phase1: list[dict[str, float]] = []
+    record(model, scorer(False), phase1, "phase 1")
+    model.learn_offline(args.gradient_steps, callback=ScoreCallback(args.eval_freq, scorer(False), phase1, "phase 1"))
+    if phase1[-1]["gradient_steps"] != model._n_updates:
+        record(model, scorer(False), phase1, "phase 1")
+    wall["phase1"] = time.perf_counter() - start
+
+    # the pairs of the transfer procedure: the positives' abstract states under the phase-1 encoder, their negatives
+    with th.no_grad():
+        targets = model.policy.encode(th.as_tensor(positives, device=model.device)).cpu().numpy()
+    negatives = negative(positives, model.observation_space)  # type: ignore[arg-type]
+
+    # the switch, then the two arms from the same phase-1 agent (each load reseeds the RNGs identically)
+    negate_replay_buffer(buffer)
+    arms: dict[str, list[dict[str, float]]] = {}
+    fit: dict[str, Any] = {"n_images": FIT_IMAGES, "n_train": FIT_TRAIN, "learning_rate": FIT_LEARNING_RATE}
+    # the MSE of predicting every target by their mean: the scale against which the fit's MSEs read
+    fit["targets_variance"] = float(targets.reshape(FIT_IMAGES, -1).var(axis=0).mean())
+    with tempfile.TemporaryDirectory() as tmp:
+        model.save(Path(tmp) / "phase1.zip")
+        for arm_name in ("without", "with"):
+            arm_start = time.perf_counter()
+            arm = CRAR.load(Path(tmp) / "phase1.zip", env=make_env(args.env, args.seed, negative_images=True))
+            arm.replay_buffer = buffer
+            if arm_name == "with":
+                fit_start = time.perf_counter()
+                fit.update(
+                    fit_encoder(
+                        arm.policy,
+                        negatives,
+                        targets,
+                        n_train=FIT_TRAIN,
+                        learning_rate=FIT_LEARNING_RATE,
+                        epochs=args.fit_epochs,
+                        seed=args.seed,
+                    )
+                )
+                fit["wall_seconds"] = round(time.perf_counter() - fit_start, 1)
+                print("fit: " + ", ".join(f"{k} {v:.4g}" for k, v in fit.items() if "mse" in k), flush=True)
+            history: list[dict[str, float]] = []
+            record(arm, scorer(True), history, arm_name)
+            callback = ScoreCallback(args.eval_freq, scorer(True), history, arm_name)
+            arm.learn_offline(args.after_steps, callback=callback, reset_num_timesteps=False)
+            if history[-1]["gradient_steps"] != arm._n_updates:
+                record(arm, scorer(True), history, arm_name)
+            arms[arm_name] = history
+            wall[arm_name] = time.perf_counter() - arm_start
+    wall["total"] = time.perf_counter() - start
+
+    metric = (
+        f"mean episode return on held-out test mazes ({args.eval_episodes} episodes, 10 % random actions)"
+        if args.env == KEY_MAZE
+        else f"catch rate over {args.eval_episodes} deterministic test episodes"
+    )
+    results = {
+        "command": " ".join(["python", "examples/transfer.py", *sys.argv[1:]]),
+        "env": args.env,
+        "seed": args.seed,
+        "transitions": args.transitions,
+        "gradient_steps": args.gradient_steps,
+        "after_steps": args.after_steps,
+        "eval_freq": args.eval_freq,
+        "eval_episodes": args.eval_episodes,
+        "planning_depth": args.depth,
+        "score": metric,
+        "fit": {**fit, "epochs": args.fit_epochs},
+        "phase1": phase1,
+        "arms": arms,
+        "wall_seconds": {k: round(v, 1) for k, v in wall.items()},
+        "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads",
+        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    curves = [("phase 1, original images", phase1, "black"), ("without transfer", arms["without"], "C3")]
+    curves.append(("with transfer (encoder fitted)", arms["with"], "C0"))
+    for label, rows, color in curves:
+        ax.plot([r["gradient_steps"] for r in rows], [r["score"] for r in rows], marker=".", label=label, color=color)
+    ax.axvline(args.gradient_steps, color="grey", linestyle="--", label="switch to negative images")
+    ax.set_xlabel("gradient steps")
+    ax.set_ylabel("catch rate" if args.env == CATCHER else "score (mean return, held-out mazes)")
+    title = f"{args.env}: transfer to negative images ({args.transitions} random transitions, seed {args.seed})"
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "scores.png", dpi=110)
+    for name, rows in arms.items():
+        print(f"{name}: right after the switch {rows[0]['score']:.3f}, at the end {rows[-1]['score']:.3f}")
+    print(f"total wall time {wall['total']:.0f} s; results in {out}")
+
+
+if __name__ == "__main__":
+    main()

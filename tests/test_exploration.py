@@ -1,0 +1,120 @@
+"""Novelty-seeking planning: novelty values, the exhaustive batched search, validation, and the example run tiny."""
+
+import itertools
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch as th
+
+from sb3_crar import CRAR
+from sb3_crar.exploration import novelty, novelty_plan
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class ShiftModel:
+    """A hand-built model: each action moves the abstract state by a fixed vector; counts its calls."""
+
+    def __init__(self, shifts: list[list[float]]):
+        self.shifts = th.tensor(shifts)
+        self.n_actions = len(shifts)
+        self.calls = 0
+
+    def next_state(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        self.calls += 1
+        return x + self.shifts[actions]
+
+
+# 0 right, 1 down, 2 left, 3 up
+SHIFTS = [[1.0, 0.0], [0.0, -1.0], [-1.0, 0.0], [0.0, 1.0]]
+
+
+def test_novelty_is_the_distance_to_the_nearest_known_state():
+    known = th.tensor([[0.0, 0.0], [3.0, 4.0]])
+    x = th.tensor([[0.0, 0.0], [3.0, 0.0], [6.0, 8.0], [-3.0, -4.0]])
+    th.testing.assert_close(novelty(x, known), th.tensor([0.0, 3.0, 5.0, 5.0]))
+    # Structured abstract states are flattened.
+    th.testing.assert_close(novelty(x.view(4, 1, 2), known.view(2, 1, 2)), th.tensor([0.0, 3.0, 5.0, 5.0]))
+
+
+def test_novelty_errors():
+    with pytest.raises(ValueError, match="known"):
+        novelty(th.zeros(2, 2), th.zeros(0, 2))
+    with pytest.raises(ValueError, match="known"):
+        novelty(th.zeros(2, 2), th.zeros(3, 5))
+
+
+def test_one_step_plan_goes_away_from_the_known_states():
+    model = ShiftModel(SHIFTS)
+    known = th.tensor([[0.0, 0.0], [0.0, -1.0], [-1.0, 0.0], [0.0, 1.0]])  # everything but the right neighbour
+    actions, scores = novelty_plan(model, th.zeros(1, 2), known, depth=1)
+    assert actions.tolist() == [0]
+    th.testing.assert_close(scores, th.tensor([[1.0, 0.0, 0.0, 0.0]]))
+
+
+def test_deeper_plan_sees_past_known_neighbours():
+    model = ShiftModel(SHIFTS)
+    # Every integer point with y <= 1 near the origin is known: only going up twice leaves the known set.
+    known = th.tensor([[float(i), float(j)] for i in range(-4, 5) for j in range(-4, 2)])
+    actions, scores = novelty_plan(model, th.zeros(1, 2), known, depth=1)
+    assert actions.tolist() == [0] and scores.max().item() == 0.0  # all tied: the smallest action
+    model.calls = 0
+    actions, scores = novelty_plan(model, th.zeros(1, 2), known, depth=2)
+    assert actions.tolist() == [3]  # up, then up again
+    assert scores[0, 3].item() == pytest.approx(1.0)
+    assert model.calls == 2  # one transition call per level, for every sequence at once
+
+
+@pytest.mark.parametrize("along_path", [False, True])
+@pytest.mark.parametrize("depth", [1, 2, 3])
+def test_batched_search_matches_brute_force(depth, along_path):
+    gen = th.Generator().manual_seed(depth)
+    model = ShiftModel(th.randn(3, 2, generator=gen).tolist())
+    known = th.randn(7, 2, generator=gen)
+    x = th.randn(5, 2, generator=gen)
+    actions, scores = novelty_plan(model, x, known, depth, along_path=along_path)
+    for i in range(x.shape[0]):
+        best = th.full((model.n_actions,), -th.inf)
+        for sequence in itertools.product(range(model.n_actions), repeat=depth):
+            node, values = x[i : i + 1], []
+            for a in sequence:
+                node = node + model.shifts[a]
+                values.append(novelty(node, known).item())
+            value = max(values) if along_path else values[-1]
+            best[sequence[0]] = max(best[sequence[0]].item(), value)
+        th.testing.assert_close(scores[i], best)
+        assert actions[i].item() == best.argmax().item()
+
+
+@pytest.mark.parametrize("depth", [0, -1, 1.5, True, "2"])
+def test_depth_must_be_a_positive_integer(depth):
+    with pytest.raises(ValueError, match="depth"):
+        novelty_plan(ShiftModel(SHIFTS), th.zeros(1, 2), th.zeros(1, 2), depth)
+
+
+def test_plans_with_a_crar_policy():
+    model = CRAR("CnnPolicy", "CRAR/SimpleMaze-v0", policy_kwargs=dict(latent_dim=2), buffer_size=10, seed=0)
+    obs = th.as_tensor(model.get_env().reset())
+    with th.no_grad():
+        x = model.policy.encode(obs)
+    actions, scores = novelty_plan(model.policy, x, x, depth=2)
+    assert actions.shape == (1,) and scores.shape == (1, 4) and 0 <= actions.item() < 4
+
+
+def test_example_runs_tiny(tmp_path):
+    args = ["--gradient-steps", "20", "--transitions", "200", "--explore-steps", "5", "--episodes", "2"]
+    args += ["--threads", "1", "--output-dir", str(tmp_path)]
+    completed = subprocess.run(
+        [sys.executable, "examples/exploration.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert completed.returncode == 0, completed.stderr
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["gradient_steps"] == 20 and results["dataset"]["top_cells"] == 0
+    assert results["dataset"]["env_steps"] == 200 + results["dataset"]["rejected"]
+    assert set(results["policies"]) == {"novelty", "novelty_epsilon", "random"}
+    for summary in results["policies"].values():
+        assert len(summary["top_cells_per_episode"]) == 2 and 0.0 <= summary["reach_fraction"] <= 1.0
+    assert (tmp_path / "abstract_states.png").stat().st_size > 0
