@@ -6,8 +6,9 @@ For every state of a maze (the agent on each reachable free cell, all keys prese
 cell to its nearest key is known (breadth-first search), so each action is "good" when it brings the agent closer
 to a key (or takes one). Reported per agent and per set of mazes:
 
-- ``good_action_rate``: how often the greedy action (argmax Q, D = 0) and the planned action (D = 3) are good,
-  against ``random_good_rate``, the rate of a uniformly random action;
+- ``good_action_rate_<policy>``: how often the action of a policy is good: greedy (argmax Q, D = 0), planned
+  with D = 1, 3, 6 and the pure model-based planner (D = 3, random branches, no Q; seeded), against
+  ``random_good_rate``, the rate of a uniformly random action;
 - ``reward_on_key`` / ``reward_elsewhere``: the mean predicted reward ρ(e(s), a) of the transitions that take a
   key (true reward +1) and of all others (true reward -0.1); ``key_detection_rate``: the fraction of key-taking
   transitions with ρ > 0.45 (halfway), ``false_key_rate``: the same fraction among the others (CRAR only: DDQN
@@ -90,34 +91,40 @@ def diagnose(model: CRAR, seed: int, n_mazes: int, with_model: bool) -> dict[str
     """
     env = gym.make("CRAR/KeyMaze-v0")
     env.reset(seed=seed)
-    greedy_good, planned_good, random_good = [], [], []
+    policies = {"D1": (1, False), "D3": (3, False), "D6": (6, False), "model_based_D3": (3, True)}
+    greedy_good, random_good = [], []
+    planned_good: dict[str, list[np.ndarray]] = {name: [] for name in policies}
+    generator = th.Generator().manual_seed(seed)
     reward_key, reward_other = [], []
-    branching = resolve_branching(None, 3, 4)
     for _ in range(n_mazes):
         observations, good, takes_key = maze_states(env)
         with th.no_grad():
             x = model.policy.encode(th.as_tensor(observations, device=model.device))
             greedy = model.policy.q_values(x).argmax(dim=1).cpu().numpy()
-            planned, _ = plan(model.policy, x, branching)
+            planned = {
+                name: plan(model.policy, x, resolve_branching(None, depth, 4), model_based, generator)[0].cpu().numpy()
+                for name, (depth, model_based) in policies.items()
+            }
             rewards = th.stack([model.policy.reward(x, th.full((len(x),), a, device=model.device)) for a in range(4)], 1)
         rows = np.arange(len(observations))
         greedy_good.append(good[rows, greedy])
         random_good.append(good.mean(axis=1))
         if with_model:
-            planned_good.append(good[rows, planned.cpu().numpy()])
+            for name, actions in planned.items():
+                planned_good[name].append(good[rows, actions])
             predicted = rewards.cpu().numpy()
             reward_key.append(predicted[takes_key])
             reward_other.append(predicted[~takes_key])
         env.reset()
     result = {
         "states": int(sum(len(g) for g in greedy_good)),
-        "good_action_rate_greedy_D0": float(np.concatenate(greedy_good).mean()),
+        "good_action_rate_D0": float(np.concatenate(greedy_good).mean()),
         "random_good_rate": float(np.concatenate(random_good).mean()),
     }
     if with_model:
         on_key, elsewhere = np.concatenate(reward_key), np.concatenate(reward_other)
         result |= {
-            "good_action_rate_planned_D3": float(np.concatenate(planned_good).mean()),
+            **{f"good_action_rate_{name}": float(np.concatenate(rates).mean()) for name, rates in planned_good.items()},
             "reward_on_key": float(on_key.mean()),
             "reward_elsewhere": float(elsewhere.mean()),
             "key_detection_rate": float((on_key > 0.45).mean()),
