@@ -152,6 +152,7 @@ def main() -> None:
         seed=args.seed,
         verbose=0,
     )
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     name = Path(args.output).stem
     log_dir = Path(args.tensorboard_log) / name
     model.set_logger(configure(str(log_dir), ["csv", "tensorboard"]))
@@ -182,7 +183,6 @@ def main() -> None:
             )
         ),
     }
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {
         "command": "python examples/catcher.py" + (" --quick" if args.quick else f" --timesteps {args.timesteps}"),
         "seed": args.seed,

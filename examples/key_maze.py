@@ -148,6 +148,7 @@ def main() -> None:
         th.set_num_threads(args.threads)
     out = Path(args.output_dir or ("results/key_maze_quick" if args.quick else "results/key_maze"))
     out.mkdir(parents=True, exist_ok=True)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     crar_policies = [(f"crar_D{d}", d, False) for d in DEPTHS] + [
         (f"model_based_D{MODEL_BASED_DEPTH}", MODEL_BASED_DEPTH, True)
     ]
@@ -177,7 +178,7 @@ def main() -> None:
         "gradient_steps": args.gradient_steps,
         "eval_freq": args.eval_freq,
         "eval_steps": args.eval_steps,
-        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
+        "commit": commit,
         "summary": summary,
         "runs": runs,
     }
