@@ -46,9 +46,8 @@ import numpy as np  # noqa: E402
 import torch as th  # noqa: E402
 from crar_envs import SimpleMazeEnv  # noqa: E402
 from crar_envs.grid import AGENT  # noqa: E402
-from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from simple_maze import make_model  # noqa: E402  (examples/ is the script's folder, on sys.path)
 
-from sb3_crar import CRAR  # noqa: E402
 from sb3_crar.exploration import novelty, novelty_plan  # noqa: E402
 from sb3_crar.metrics import encode_observations, predicted_next_states, transition_accuracy  # noqa: E402
 from sb3_crar.offline import collect_random_transitions  # noqa: E402
@@ -171,18 +170,7 @@ def main() -> None:
     run_start = time.perf_counter()
 
     # 1. Data: random transitions, none into the top part.
-    env = make_vec_env("CRAR/SimpleMaze-v0", n_envs=1, seed=args.seed, env_kwargs=dict(max_episode_steps=500))
-    model = CRAR(
-        "CnnPolicy",
-        env,
-        buffer_size=args.transitions,
-        learning_rate=5e-4,
-        lr_decay_factor=0.9,
-        lr_decay_interval=2000,
-        batch_size=32,
-        policy_kwargs=dict(latent_dim=2),
-        seed=args.seed,
-    )
+    model = make_model(args.seed, args.transitions)  # the settings of examples/simple_maze.py
     counts = {"steps": 0, "rejected": 0}
 
     def accept(info: dict[str, Any]) -> bool:

@@ -29,11 +29,10 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from crar_envs.grid import move
+from key_maze import TEST_SEED  # examples/ is the script's folder, on sys.path
 
 from sb3_crar import CRAR
 from sb3_crar.planning import plan, resolve_branching
-
-TEST_SEED = 10_000
 
 
 def key_distances(walls: np.ndarray, keys: list[tuple[int, int]]) -> np.ndarray:

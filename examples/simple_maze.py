@@ -44,6 +44,31 @@ VARIANTS: dict[str, dict] = {
 }
 
 
+def make_model(seed: int, buffer_size: int, **kwargs: Any) -> CRAR:
+    """
+    CRAR with the paper's simple-maze settings (appendix): a 2-D abstract state, learning rate 5e-4 decreased by 10 %
+    every 2000 gradient steps, batch 32, on ``CRAR/SimpleMaze-v0`` (500-step episodes from the doorway).
+
+    :param seed: seed of the agent and of its environment
+    :param buffer_size: replay buffer size (the dataset's number of transitions)
+    :param kwargs: further CRAR arguments (e.g. ``loss_weights``)
+    :return: the agent
+    """
+    env = make_vec_env("CRAR/SimpleMaze-v0", n_envs=1, seed=seed, env_kwargs=dict(max_episode_steps=500))
+    return CRAR(
+        "CnnPolicy",
+        env,
+        buffer_size=buffer_size,
+        learning_rate=5e-4,
+        lr_decay_factor=0.9,
+        lr_decay_interval=2000,
+        batch_size=32,
+        policy_kwargs=dict(latent_dim=2),
+        seed=seed,
+        **kwargs,
+    )
+
+
 def true_transitions(env: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     """
     Every reachable state and, for each action, the index of its true next state.
@@ -103,20 +128,8 @@ def main() -> None:
     dataset = out / "dataset.pkl"
     for name in args.variants:
         extra = VARIANTS[name]
-        env = make_vec_env("CRAR/SimpleMaze-v0", n_envs=1, seed=args.seed, env_kwargs=dict(max_episode_steps=500))
-        model = CRAR(
-            "CnnPolicy",
-            env,
-            buffer_size=args.transitions,
-            learning_rate=5e-4,
-            lr_decay_factor=0.9,
-            lr_decay_interval=2000,  # the paper: -10 % every 2000 training steps
-            batch_size=32,
-            policy_kwargs=dict(latent_dim=2),
-            seed=args.seed,
-            loss_weights=extra.get("loss_weights"),
-            interpretability_directions=extra.get("interpretability_directions"),
-        )
+        model = make_model(args.seed, args.transitions, **extra)
+        env = model.get_env()
         if dataset.exists():
             model.load_replay_buffer(dataset)
         else:
