@@ -3,8 +3,9 @@ The distribution of labyrinths of the CRAR paper (François-Lavet et al., AAAI 2
 experiment and appendix "Details on the distribution of labyrinths").
 
 An 8 x 8 grid with walls on its contour; at every reset a new maze is drawn from ``self.np_random``:
-``n_walls`` inner walls on distinct cells of the 6 x 6 interior, the agent on the top-left free cell
-(the first free cell in row-major order) and ``n_keys`` keys on distinct other free cells. The draw is
+``n_walls`` inner walls on distinct cells of the 6 x 6 interior other than its top-left corner (1, 1), the agent on
+that corner (the paper's appendix: "the agent starts in the top left corner") and ``n_keys`` keys on distinct other
+free cells. The draw is
 rejected and redone until every key is reachable from the agent's start. The agent moves one cell per
 step (0 up, 1 down, 2 left, 3 right; moving into a wall leaves it in place). Entering a key's cell takes
 the key (it disappears) and gives +1; every other step gives -0.1. The episode terminates when all keys
@@ -47,7 +48,7 @@ class KeyMazeEnv(gym.Env[np.ndarray, np.int64]):
     ``{"agent_pos": (row, col), "keys_left": int, "keys": [(row, col), ...]}`` (the keys still present).
     The current maze is ``self.walls`` (boolean (8, 8) array, ``True`` on walls).
 
-    :param n_walls: number of inner walls, in [0, 36 - n_keys - 1]
+    :param n_walls: number of inner walls, in [0, 36 - n_keys - 1] (never on the start cell (1, 1))
     :param n_keys: number of keys, in [1, 35]
     :param max_episode_steps: the episode is truncated after this many steps (``None``: never)
     :param render_mode: ``None`` or ``"rgb_array"``
@@ -59,6 +60,8 @@ class KeyMazeEnv(gym.Env[np.ndarray, np.int64]):
     GRID_SIZE = 8
     CELL_PX = 6
     N_INTERIOR = (GRID_SIZE - 2) ** 2
+    #: The agent's start: the top-left cell of the interior, never a wall.
+    START = (1, 1)
     KEY_REWARD = 1.0
     STEP_REWARD = -0.1
 
@@ -94,7 +97,7 @@ class KeyMazeEnv(gym.Env[np.ndarray, np.int64]):
 
         # A valid (wall-free) maze until the first reset.
         self.walls = border_walls(self.GRID_SIZE)
-        self.start_pos = free_cells(self.walls)[0]
+        self.start_pos = self.START
         self.agent_pos = self.start_pos
         self.keys: list[tuple[int, int]] = free_cells(self.walls)[1 : 1 + self.n_keys]
         self._elapsed_steps = 0
@@ -103,10 +106,11 @@ class KeyMazeEnv(gym.Env[np.ndarray, np.int64]):
         interior = self.GRID_SIZE - 2
         for _ in range(self.max_draws):
             walls = border_walls(self.GRID_SIZE)
-            for index in self.np_random.choice(self.N_INTERIOR, size=self.n_walls, replace=False):
+            # interior cells 1 .. 35 in row-major order: every cell but the start (1, 1), which stays free
+            for index in 1 + self.np_random.choice(self.N_INTERIOR - 1, size=self.n_walls, replace=False):
                 walls[1 + int(index) // interior, 1 + int(index) % interior] = True
-            cells = free_cells(walls)
-            start, others = cells[0], cells[1:]
+            start = self.START
+            others = [cell for cell in free_cells(walls) if cell != start]
             keys = [others[int(i)] for i in self.np_random.choice(len(others), size=self.n_keys, replace=False)]
             seen = reachable(walls, start)
             if all(seen[key] for key in keys):
@@ -188,7 +192,7 @@ class KeyMazeEnv(gym.Env[np.ndarray, np.int64]):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """
-        Draw a new maze whose keys are all reachable and put the agent on its top-left free cell.
+        Draw a new maze whose keys are all reachable and put the agent on its top-left corner (1, 1).
 
         :param seed: seed of ``self.np_random``
         :param options: unused

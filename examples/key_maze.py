@@ -1,50 +1,93 @@
 """
-The paper's key-maze (distribution of labyrinths) experiment, offline: 2x10^5 random transitions, then training
-with no environment step, scored on held-out mazes with several planning depths and two baselines.
+The paper's key-maze (distribution of labyrinths) experiment, offline (section "Meta-learning" and Fig. 8): 2×10^5
+random transitions, then training with no environment step, scored on mazes never seen in training.
 
-- ``crar``: every loss, a structured 3x8x8 abstract state, β = 1 (with the reference code's β = lr/5 a user
+- ``crar``: every loss, a structured 3×8×8 abstract state, β = 1 (with the reference code's β = lr/5 a user
   reported that the agent never learned); scored at planning depths D = 0, 1, 3, 6 (all actions at the root, the
   2 best below), and as the pure model-based baseline (same tree, random branches, constant leaf value: no Q);
 - ``ddqn``: the same encoder and Q head trained with L_mf alone, acting greedily.
 
-Every ``--eval-freq`` gradient steps ("epoch") each policy plays 200 test steps (50-step episodes, 90 % planned
-actions and 10 % random) on a fixed seeded set of test mazes never seen in training; the score of an epoch is the
-mean return of its episodes. Results in ``results/key_maze[_quick]/``: ``results.json`` and ``scores.png``.
+Two scoring protocols:
 
-    python examples/key_maze.py --seeds 0 1 2     # 100k gradient steps per seed (hours on 2 cores)
-    python examples/key_maze.py --quick           # 3000 gradient steps, 1 seed
+- the paper's: every ``--eval-freq`` gradient steps (an "epoch") each policy plays ``--eval-steps`` test steps
+  (50-step episodes, 90 % planned actions, 10 % random) from the same seeded sequence of held-out mazes; the score of
+  an epoch is the mean return of its episodes, and the paper reports a running mean over 10 epochs;
+- a low-variance one, at the end: one 50-step episode on each of ``--final-mazes`` fixed held-out mazes (ε = 0.1),
+  all mazes played at once (one batched planner call per step).
+
+At the end it also measures, state by state on 20 training and 20 held-out mazes, how often each policy's action
+brings the agent closer to a key (``key_maze_diagnostics.diagnose``).
+
+One process per (agent, seed): each writes ``<output-dir>/runs/<kind>_seed<k>.json`` when it ends (with the command
+line, the commit at launch and the machine), so seeds can be added run by run; ``examples/aggregate.py`` computes the
+statistics over whatever seeds are present::
+
+    python examples/key_maze.py --kind crar --seed 0 --gradient-steps 20000   # one run
+    python examples/aggregate.py results/key_maze                             # intervals over the seeds present
+    python examples/key_maze.py --quick                                       # 3000 gradient steps, both agents
+
+The default length is the paper's: 250 epochs of 2000 gradient steps.
 """
 
 import argparse
-import json
-import subprocess
 import time
 from pathlib import Path
 
-import matplotlib
+import gymnasium as gym
+import numpy as np
+import torch as th
+from common import KEY_MAZE_TEST_SEED, add_common_arguments, run_metadata, set_threads, write_json
+from key_maze_diagnostics import diagnose
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
 
-matplotlib.use("Agg")
+from sb3_crar import CRAR
+from sb3_crar.offline import collect_random_transitions
+from sb3_crar.planning import plan, resolve_branching
 
-import gymnasium as gym  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch as th  # noqa: E402
-from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
-from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
-
-from sb3_crar import CRAR  # noqa: E402
-from sb3_crar.offline import collect_random_transitions  # noqa: E402
-from sb3_crar.planning import plan, resolve_branching  # noqa: E402
-
-TEST_SEED = 10_000
 DEPTHS = (0, 1, 3, 6)
 MODEL_BASED_DEPTH = 3
+PAPER_EPOCHS = 250
+EPOCH = 2000
+EPISODE_STEPS = 50
 DDQN_WEIGHTS = {"reward": 0.0, "discount": 0.0, "transition": 0.0, "random_pairs": 0.0, "successive_pairs": 0.0, "ball": 0.0}
+
+
+def policies_of(kind: str) -> list[tuple[str, int, bool]]:
+    """
+    The ``(name, depth, model_based)`` policies scored for an agent kind.
+
+    :param kind: ``"crar"`` or ``"ddqn"``
+    :return: the policies
+    """
+    if kind == "ddqn":
+        return [("ddqn", 0, False)]
+    return [(f"crar_D{d}", d, False) for d in DEPTHS] + [(f"model_based_D{MODEL_BASED_DEPTH}", MODEL_BASED_DEPTH, True)]
+
+
+def act(model: CRAR, obs: np.ndarray, depth: int, model_based: bool, generator: th.Generator) -> np.ndarray:
+    """
+    Planned actions for a batch of observations (greedy in Q at D = 0).
+
+    :param model: the agent
+    :param obs: observations ``(n, 1, 48, 48)``
+    :param depth: planning depth D
+    :param model_based: the pure model-based planner (random branches, no Q)
+    :param generator: random generator of the model-based planner's branches
+    :return: actions ``(n,)``
+    """
+    with th.no_grad():
+        x = model.policy.encode(th.as_tensor(obs, device=model.device))
+        actions, _ = plan(
+            model.policy, x, resolve_branching(None, depth, 4), model_based_only=model_based, generator=generator
+        )
+    return actions.cpu().numpy()
 
 
 def score(model: CRAR, depth: int, model_based: bool, n_steps: int = 200, epsilon: float = 0.1, seed: int = 0) -> float:
     """
-    Mean episode return over ``n_steps`` test steps on the held-out mazes (the same mazes at every call).
+    The paper's protocol: the mean episode return over ``n_steps`` test steps on the held-out mazes (the same maze
+    sequence at every call).
 
     :param model: the agent
     :param depth: planning depth D
@@ -54,21 +97,14 @@ def score(model: CRAR, depth: int, model_based: bool, n_steps: int = 200, epsilo
     :param seed: seed of the random actions and branches
     :return: the mean return of the episodes played (the last one may be cut by ``n_steps``)
     """
-    env = gym.make("CRAR/KeyMaze-v0", max_episode_steps=50)
-    assert isinstance(env.action_space, gym.spaces.Discrete)
+    env = gym.make("CRAR/KeyMaze-v0", max_episode_steps=EPISODE_STEPS)
     rng = np.random.default_rng(seed)
     generator = th.Generator().manual_seed(seed)
-    branching = resolve_branching(None, depth, int(env.action_space.n))
-    obs, _ = env.reset(seed=TEST_SEED)
+    obs, _ = env.reset(seed=KEY_MAZE_TEST_SEED)
     returns, episode_return = [], 0.0
     for _ in range(n_steps):
-        if rng.random() < epsilon:
-            action = int(rng.integers(env.action_space.n))
-        else:
-            with th.no_grad():
-                x = model.policy.encode(th.as_tensor(obs[None], device=model.device))
-                actions, _ = plan(model.policy, x, branching, model_based_only=model_based, generator=generator)
-            action = int(actions[0])
+        random_action = rng.random() < epsilon
+        action = int(rng.integers(4)) if random_action else int(act(model, obs[None], depth, model_based, generator)[0])
         obs, reward, terminated, truncated, _ = env.step(action)
         episode_return += float(reward)
         if terminated or truncated:
@@ -80,12 +116,43 @@ def score(model: CRAR, depth: int, model_based: bool, n_steps: int = 200, epsilo
     return float(np.mean(returns))
 
 
+def score_mazes(model: CRAR, depth: int, model_based: bool, n_mazes: int = 100, epsilon: float = 0.1, seed: int = 0) -> float:
+    """
+    The low-variance protocol: the mean return of one 50-step episode on each of ``n_mazes`` fixed held-out mazes
+    (maze ``i`` is the first maze of ``reset(seed=KEY_MAZE_TEST_SEED + i)``), the mazes played side by side.
+
+    :param model: the agent
+    :param depth: planning depth D
+    :param model_based: act with the pure model-based planner
+    :param n_mazes: number of mazes
+    :param epsilon: probability of a random action
+    :param seed: seed of the random actions and branches
+    :return: the mean return
+    """
+    envs = [gym.make("CRAR/KeyMaze-v0", max_episode_steps=EPISODE_STEPS) for _ in range(n_mazes)]
+    obs = np.stack([env.reset(seed=KEY_MAZE_TEST_SEED + i)[0] for i, env in enumerate(envs)])
+    rng = np.random.default_rng(seed)
+    generator = th.Generator().manual_seed(seed)
+    returns = np.zeros(n_mazes)
+    active = np.ones(n_mazes, dtype=bool)
+    while active.any():
+        index = np.flatnonzero(active)
+        actions = act(model, obs[index], depth, model_based, generator)
+        random = rng.random(len(index)) < epsilon
+        actions[random] = rng.integers(4, size=int(random.sum()))
+        for i, action in zip(index, actions, strict=True):
+            obs[i], reward, terminated, truncated, _ = envs[i].step(int(action))
+            returns[i] += float(reward)
+            active[i] = not (terminated or truncated)
+    return float(returns.mean())
+
+
 class ScoreCallback(BaseCallback):
     """
-    Score the agent every ``eval_freq`` gradient steps with each ``(name, depth, model_based)`` policy.
+    Score the agent with the paper's protocol every ``eval_freq`` gradient steps, with each policy.
 
     :param eval_freq: gradient steps between two scores
-    :param policies: the policies to score
+    :param policies: the ``(name, depth, model_based)`` policies to score
     :param history: receives ``{"gradient_steps": k, name: score, ...}`` rows
     :param n_steps: test steps per score
     """
@@ -96,6 +163,7 @@ class ScoreCallback(BaseCallback):
         self.n_steps = n_steps
         self.policies = policies
         self.history = history
+        self.start = time.perf_counter()
 
     def _on_step(self) -> bool:
         if self.n_calls % self.eval_freq == 0:
@@ -106,12 +174,21 @@ class ScoreCallback(BaseCallback):
                 row[name] = score(model, depth, model_based, n_steps=self.n_steps, seed=self.n_calls)
                 self.logger.record(f"eval/score_{name}", row[name])
             self.history.append(row)
-            print(" ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+            elapsed = time.perf_counter() - self.start
+            scores = " ".join(f"{k}={v:.2f}" for k, v in row.items() if k != "gradient_steps")
+            print(f"step {self.n_calls} ({elapsed:.0f} s) {scores}", flush=True)
         return True
 
 
 def make_model(kind: str, seed: int, buffer_size: int) -> CRAR:
-    """The CRAR agent or the DDQN-only baseline, with the paper's key-maze settings."""
+    """
+    The CRAR agent or the DDQN-only baseline, with the paper's key-maze settings (appendix; constant learning rate).
+
+    :param kind: ``"crar"`` or ``"ddqn"``
+    :param seed: the run's seed
+    :param buffer_size: replay buffer size (the number of random transitions)
+    :return: the agent, its buffer empty
+    """
     return CRAR(
         "CnnPolicy",
         make_vec_env("CRAR/KeyMaze-v0", n_envs=1, seed=seed, env_kwargs=dict(max_episode_steps=None)),
@@ -127,78 +204,76 @@ def make_model(kind: str, seed: int, buffer_size: int) -> CRAR:
     )
 
 
-def running_mean(values: list[float], window: int = 10) -> list[float]:
-    return [float(np.mean(values[max(0, i - window + 1) : i + 1])) for i in range(len(values))]
+def run(kind: str, seed: int, args: argparse.Namespace) -> dict:
+    """
+    Collect the data, train one agent, score it; write its result file.
+
+    :param kind: ``"crar"`` or ``"ddqn"``
+    :param seed: the run's seed
+    :param args: the command-line settings
+    :return: the result
+    """
+    meta = run_metadata()
+    start = time.perf_counter()
+    model = make_model(kind, seed, args.transitions)
+    collect_random_transitions(model, args.transitions)  # a new maze only once all its keys are taken
+    policies = policies_of(kind)
+    history: list[dict] = []
+    model.learn_offline(args.gradient_steps, callback=ScoreCallback(args.eval_freq, policies, history, args.eval_steps))
+    final = {name: score_mazes(model, depth, mb, n_mazes=args.final_mazes, seed=seed) for name, depth, mb in policies}
+    diagnostics = {
+        "training_mazes": diagnose(model, seed, args.diagnostic_mazes, with_model=kind == "crar"),
+        "held_out_mazes": diagnose(model, KEY_MAZE_TEST_SEED, args.diagnostic_mazes, with_model=kind == "crar"),
+    }
+    meta["wall_seconds"] = round(time.perf_counter() - start, 1)
+    result = {
+        "experiment": "key_maze",
+        "kind": kind,
+        "seed": seed,
+        "meta": meta,
+        "settings": {
+            "gradient_steps": args.gradient_steps,
+            "eval_freq": args.eval_freq,
+            "eval_steps": args.eval_steps,
+            "final_mazes": args.final_mazes,
+            "diagnostic_mazes": args.diagnostic_mazes,
+            "transitions": args.transitions,
+            "paper_epochs": PAPER_EPOCHS,
+            "fraction_of_paper": args.gradient_steps / (PAPER_EPOCHS * EPOCH),
+        },
+        "history": history,
+        "final": final,
+        "diagnostics": diagnostics,
+    }
+    write_json(args.output_dir / "runs" / f"{kind}_seed{seed}.json", result)
+    if args.save_agents:
+        model.save(args.output_dir / "agents" / f"{kind}_seed{seed}.zip")
+    print(f"{kind} seed {seed}: final {final} ({meta['wall_seconds']:.0f} s)", flush=True)
+    return result
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--gradient-steps", type=int, default=100_000)
-    parser.add_argument("--transitions", type=int, default=200_000)
-    parser.add_argument("--eval-freq", type=int, default=2000)
-    parser.add_argument("--eval-steps", type=int, default=200, help="test steps per score (the paper: 200)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--quick", action="store_true", help="3000 gradient steps, scored every 1000")
-    parser.add_argument("--output-dir", default=None)
+    parser.add_argument("--kind", nargs="+", choices=["crar", "ddqn"], default=["crar", "ddqn"], help="agents to train")
+    parser.add_argument("--seed", type=int, nargs="+", default=[0], help="seeds (one result file per agent and seed)")
+    parser.add_argument("--gradient-steps", type=int, default=PAPER_EPOCHS * EPOCH, help="default: the paper's 250 epochs")
+    parser.add_argument("--transitions", type=int, default=200_000, help="random transitions (the paper: 2x10^5)")
+    parser.add_argument("--eval-freq", type=int, default=EPOCH, help="gradient steps per epoch (the paper: 2000)")
+    parser.add_argument("--eval-steps", type=int, default=200, help="test steps per epoch score (the paper: 200)")
+    parser.add_argument("--final-mazes", type=int, default=100, help="held-out mazes of the low-variance protocol")
+    parser.add_argument("--diagnostic-mazes", type=int, default=20, help="mazes per set of the per-state diagnostic")
+    parser.add_argument("--save-agents", action="store_true", help="also save each trained agent (<output-dir>/agents/)")
+    parser.add_argument("--quick", action="store_true", help="3000 gradient steps scored every 1000, 20 final mazes")
+    add_common_arguments(parser, "results/key_maze")
     args = parser.parse_args()
     if args.quick:
-        args.gradient_steps, args.eval_freq = 3000, 1000
-    if args.threads > 0:
-        th.set_num_threads(args.threads)
-    out = Path(args.output_dir or ("results/key_maze_quick" if args.quick else "results/key_maze"))
-    out.mkdir(parents=True, exist_ok=True)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    crar_policies = [(f"crar_D{d}", d, False) for d in DEPTHS] + [
-        (f"model_based_D{MODEL_BASED_DEPTH}", MODEL_BASED_DEPTH, True)
-    ]
-    runs: dict = {}
-    for seed in args.seeds:
-        for kind, policies in (("crar", crar_policies), ("ddqn", [("ddqn", 0, False)])):
-            model = make_model(kind, seed, args.transitions)
-            start = time.perf_counter()
-            collect_random_transitions(model, args.transitions)  # a new maze only once all its keys are taken
-            history: list[dict] = []
-            model.learn_offline(
-                args.gradient_steps, callback=ScoreCallback(args.eval_freq, policies, history, args.eval_steps)
-            )
-            runs[f"{kind}_seed{seed}"] = {"history": history, "wall_seconds": round(time.perf_counter() - start, 1)}
-            model.save(out / f"{kind}_seed{seed}.zip")  # the trained agent, e.g. for examples/transfer.py
-    names = [name for name, _, _ in crar_policies] + ["ddqn"]
-    summary = {}
-    for name in names:
-        curves = [[row[name] for row in run["history"]] for run in runs.values() if name in run["history"][0]]
-        smoothed = np.array([running_mean(c) for c in curves])
-        summary[name] = {"final_running_mean": float(smoothed[:, -1].mean()), "std_over_seeds": float(smoothed[:, -1].std())}
-    results = {
-        "command": "python examples/key_maze.py"
-        + (" --quick" if args.quick else f" --gradient-steps {args.gradient_steps} --seeds {' '.join(map(str, args.seeds))}"),
-        "seeds": args.seeds,
-        "transitions": args.transitions,
-        "gradient_steps": args.gradient_steps,
-        "eval_freq": args.eval_freq,
-        "eval_steps": args.eval_steps,
-        "commit": commit,
-        "summary": summary,
-        "runs": runs,
-    }
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for i, name in enumerate(names):
-        curves = [running_mean([row[name] for row in run["history"]]) for run in runs.values() if name in run["history"][0]]
-        steps = [row["gradient_steps"] for row in next(r for r in runs.values() if name in r["history"][0])["history"]]
-        mean, std = np.mean(curves, axis=0), np.std(curves, axis=0)
-        ax.plot(steps, mean, label=name, color=f"C{i}")
-        ax.fill_between(steps, mean - std, mean + std, color=f"C{i}", alpha=0.2)
-    ax.set_xlabel("gradient steps")
-    ax.set_ylabel("score on held-out mazes (running mean over 10 epochs)")
-    ax.set_title(f"key maze, {len(args.seeds)} seed(s), {args.transitions} random transitions")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "scores.png", dpi=110)
-    for name, row in summary.items():
-        print(f"{name}: {row['final_running_mean']:.3f} ± {row['std_over_seeds']:.3f}")
+        args.gradient_steps, args.eval_freq, args.final_mazes = 3000, 1000, 20
+        if args.output_dir == Path("results/key_maze"):
+            args.output_dir = Path("results/key_maze_quick")
+    set_threads(args.threads)
+    for seed in args.seed:
+        for kind in args.kind:
+            run(kind, seed, args)
 
 
 if __name__ == "__main__":

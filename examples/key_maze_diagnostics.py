@@ -28,8 +28,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch as th
+from common import KEY_MAZE_TEST_SEED as TEST_SEED  # examples/ is the script's folder, on sys.path
 from crar_envs.grid import move
-from key_maze import TEST_SEED  # examples/ is the script's folder, on sys.path
 
 from sb3_crar import CRAR
 from sb3_crar.planning import plan, resolve_branching

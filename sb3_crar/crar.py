@@ -1,18 +1,36 @@
 """CRAR: Combined Reinforcement learning via Abstract Representations (François-Lavet et al., AAAI 2019)."""
 
+import math
+import numbers
+import time
+from collections import deque
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
-from stable_baselines3.common.utils import LinearSchedule, polyak_update
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.type_aliases import (
+    GymEnv,
+    MaybeCallback,
+    ReplayBufferSamples,
+    RolloutReturn,
+    Schedule,
+    TensorDict,
+    TrainFreq,
+    TrainFrequencyUnit,
+)
+from stable_baselines3.common.utils import LinearSchedule, configure_logger, polyak_update
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_crar import losses
-from sb3_crar.planning import resolve_branching
+from sb3_crar.allocator import keep_freed_memory
+from sb3_crar.planning import MAX_PLANNING_NODES, check_planning_tree
 from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy
 
 SelfCRAR = TypeVar("SelfCRAR", bound="CRAR")
@@ -37,6 +55,26 @@ LOSS_MODES = ("sum", "separate")
 
 #: Gradient steps between two measures of ``train/planning_agreement``.
 AGREEMENT_INTERVAL = 100
+
+#: Prefix of the saved optimizer state of each loss term in ``loss_mode="separate"``.
+TERM_OPTIMIZER_PREFIX = "term_optimizer_"
+
+
+class NonFiniteLossError(FloatingPointError):
+    """
+    Raised by :meth:`CRAR.train` when a loss term is NaN or infinite, before the optimizer applies it: the weights
+    stay those of the previous gradient step (in ``loss_mode="separate"``, of the previous term's step). The usual
+    causes are NaN or infinite rewards or observations in the replay buffer, or weights that diverged (a learning
+    rate too high).
+    """
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 class CRAR(OffPolicyAlgorithm):
@@ -85,6 +123,12 @@ class CRAR(OffPolicyAlgorithm):
     :param planning_depth: planning depth D used to act (0: greedy in Q); can be changed on a trained model
     :param planning_branching: actions expanded per tree level: None (all at the root, 2 below), an int b
         (all at the root, b below) or a list with one entry per level
+    :param max_planning_nodes: the most nodes the planning tree of one observation may have (the root included);
+        planning settings with a larger tree are refused, when set and before acting. The tree is expanded whole,
+        so its size is the time and memory of one action; can be changed on a trained model
+    :param stop_gradient_next: compute e(s') without gradient in L_τ and L'_d1, so that the next abstract state is
+        a target only (as the next-state targets of TD-MPC2, SPR and EfficientZero). Beyond the paper, whose reference
+        code backpropagates into e(s'); off by default. It saves the backward pass of the encoder on s'
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation (``latent_dim``,
@@ -130,6 +174,8 @@ class CRAR(OffPolicyAlgorithm):
         lr_decay_interval: int = 2000,
         planning_depth: int = 1,
         planning_branching: int | list[int] | None = None,
+        max_planning_nodes: int = MAX_PLANNING_NODES,
+        stop_gradient_next: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -174,11 +220,13 @@ class CRAR(OffPolicyAlgorithm):
         self.interpretability_directions = interpretability_directions
         self.lr_decay_factor = lr_decay_factor
         self.lr_decay_interval = lr_decay_interval
+        self.stop_gradient_next = stop_gradient_next
         # never mutate the caller's dict (e.g. one shared across Optuna trials); planning settings given in
         # policy_kwargs take precedence over the keyword arguments
         self.policy_kwargs = dict(self.policy_kwargs)
         self._planning_depth = self.policy_kwargs.get("planning_depth", planning_depth)
         self._planning_branching = self.policy_kwargs.get("planning_branching", planning_branching)
+        self._max_planning_nodes = self.policy_kwargs.get("max_planning_nodes", max_planning_nodes)
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
         if _init_setup_model:
@@ -192,7 +240,36 @@ class CRAR(OffPolicyAlgorithm):
                 f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {self.action_space}"
             )
         n_actions = int(self.action_space.n)
-        resolve_branching(self._planning_branching, self._planning_depth, n_actions)
+        check_planning_tree(self._planning_branching, self._planning_depth, n_actions, self._max_planning_nodes)
+        for name, minimum in (("buffer_size", 1), ("batch_size", 1), ("learning_starts", 0)):
+            value = getattr(self, name)
+            if not _is_int(value) or value < minimum:
+                raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+        if not _is_int(self.gradient_steps) or not (self.gradient_steps >= 0 or self.gradient_steps == -1):
+            raise ValueError(
+                f"gradient_steps: must be an integer >= 0 (0: collect without training), or -1 (as many as the "
+                f"rollout's environment steps), got {self.gradient_steps!r}"
+            )
+        self._validate_train_freq()
+        for name, low, high, low_open in (
+            ("gamma", 0.0, 1.0, False),
+            ("tau", 0.0, 1.0, True),
+            ("exploration_fraction", 0.0, 1.0, False),
+            ("exploration_initial_eps", 0.0, 1.0, False),
+            ("exploration_final_eps", 0.0, 1.0, False),
+        ):
+            value = getattr(self, name)
+            if not _is_real(value) or not (low < value <= high if low_open else low <= value <= high):
+                raise ValueError(f"{name}: must be in {'(' if low_open else '['}{low}, {high}], got {value!r}")
+        if self.max_grad_norm is not None and (not _is_real(self.max_grad_norm) or not self.max_grad_norm > 0):
+            raise ValueError(f"max_grad_norm: must be None (no clipping) or > 0, got {self.max_grad_norm!r}")
+        if not callable(self.learning_rate) and (not _is_real(self.learning_rate) or not 0 < self.learning_rate < math.inf):
+            raise ValueError(
+                f"learning_rate: must be a finite float > 0 or a schedule (a function of the progress remaining), "
+                f"got {self.learning_rate!r}"
+            )
+        if not callable(self.learning_rate):
+            self.learning_rate = float(self.learning_rate)  # SB3's schedule takes Python numbers, not NumPy scalars
         unknown = set(loss_weights or {}) - set(DEFAULT_LOSS_WEIGHTS)
         if unknown:
             raise ValueError(
@@ -224,15 +301,30 @@ class CRAR(OffPolicyAlgorithm):
                     f"common length k >= 1, got {directions}"
                 )
 
+    def _validate_train_freq(self) -> None:
+        """Check the user's ``train_freq`` (before SB3 converts it to a ``TrainFreq``)."""
+        train_freq = self.train_freq
+        frequency, unit = train_freq if isinstance(train_freq, tuple) and len(train_freq) == 2 else (train_freq, "step")
+        unit = unit.value if isinstance(unit, TrainFrequencyUnit) else unit
+        if not _is_int(frequency) or frequency < 1 or unit not in ("step", "episode"):
+            raise ValueError(
+                f"train_freq: expected an integer >= 1 or a tuple (frequency >= 1, 'step' or 'episode'), got {train_freq!r}"
+            )
+        if unit == "episode" and getattr(self, "n_envs", 1) > 1:
+            raise ValueError(f"train_freq: the 'episode' unit needs a single environment, got n_envs={self.n_envs}")
+
     def _setup_model(self) -> None:
-        for name in ("planning_depth", "planning_branching"):
+        keep_freed_memory()
+        for name in ("planning_depth", "planning_branching", "max_planning_nodes"):
             if name in self.__dict__:  # CRAR.load(path, planning_depth=3) writes the plain attribute
                 setattr(self, f"_{name}", self.__dict__.pop(name))
+        self._max_planning_nodes = getattr(self, "_max_planning_nodes", MAX_PLANNING_NODES)  # models saved before
         self.policy_kwargs = {
             **self.policy_kwargs,
             "decoder": self.policy_kwargs.get("decoder", False) or self.loss_weights.get("reconstruction", 0.0) > 0,
             "planning_depth": self._planning_depth,
             "planning_branching": self._planning_branching,
+            "max_planning_nodes": self._max_planning_nodes,
         }
         super()._setup_model()
         self._create_aliases()
@@ -293,6 +385,16 @@ class CRAR(OffPolicyAlgorithm):
         self.policy.planning_branching = branching
         self._planning_branching = self.policy_kwargs["planning_branching"] = self.policy.planning_branching
 
+    @property
+    def max_planning_nodes(self) -> int:
+        """The most nodes the planning tree of one observation may have."""
+        return self._max_planning_nodes
+
+    @max_planning_nodes.setter
+    def max_planning_nodes(self, max_nodes: int) -> None:
+        self.policy.max_planning_nodes = max_nodes
+        self._max_planning_nodes = self.policy_kwargs["max_planning_nodes"] = self.policy.max_planning_nodes
+
     # -- training ----------------------------------------------------------------------------------------------------
     def _on_step(self) -> None:
         """Update the exploration rate; called in ``collect_rollouts()`` after each environment step."""
@@ -329,8 +431,14 @@ class CRAR(OffPolicyAlgorithm):
         not_done = 1.0 - data.dones.flatten()
         gamma = data.discounts.flatten() if data.discounts is not None else self.gamma
         discounts = gamma * not_done
-        batch = actions.shape[0]
-        x, x_next = policy.encode(th.cat([data.observations, data.next_observations])).split(batch)  # type: ignore[list-item]
+        if self.stop_gradient_next or not {"transition", "successive_pairs"} & set(terms):
+            # e(s') only as a target (or only inside the no-grad double-DQN target): no graph through it
+            x = policy.encode(data.observations)
+            with th.no_grad():
+                x_next = policy.encode(data.next_observations)
+        else:
+            # one encoder pass over s and s' together; L_τ and L'_d1 backpropagate into e(s'), as in the paper
+            x, x_next = policy.encode(th.cat([data.observations, data.next_observations])).split(actions.shape[0])  # type: ignore[list-item]
 
         out: dict[str, th.Tensor] = {}
         if "mf" in terms:
@@ -376,10 +484,41 @@ class CRAR(OffPolicyAlgorithm):
         optimizer.zero_grad()
         loss.backward()
         if self.max_grad_norm is not None:
-            th.nn.utils.clip_grad_norm_(list(self.policy.online_parameters()), self.max_grad_norm)
+            # foreach: one fused norm over all gradients instead of one per tensor (same value)
+            th.nn.utils.clip_grad_norm_(list(self.policy.online_parameters()), self.max_grad_norm, foreach=True)
         optimizer.step()
 
+    def _check_finite(self, terms: dict[str, th.Tensor]) -> None:
+        """
+        Stop training before a NaN or infinite loss reaches the optimizer. One check (one device synchronisation)
+        for all the terms; only when it fails are the terms looked at one by one.
+
+        :param terms: the unweighted loss terms (scalars) of the current gradient step
+        :raises NonFiniteLossError: naming the non-finite terms and the gradient step
+        """
+        values = th.stack([value.detach() for value in terms.values()])
+        if bool(th.isfinite(values).all()):
+            return
+        bad = {term: value for term, value in zip(terms, values.tolist(), strict=True) if not math.isfinite(value)}
+        applied = (
+            "this term's step was not applied (the steps of the terms before it in this gradient step were)"
+            if self.loss_mode == "separate"
+            else f"the step was not applied (the weights are those after {self._n_updates} gradient steps)"
+        )
+        raise NonFiniteLossError(
+            f"train: non-finite loss term(s) {bad} at gradient step _n_updates={self._n_updates}; {applied}. Look for "
+            f"NaN or infinite rewards and observations in the replay buffer (e.g. wrap the environment in VecCheckNan), "
+            f"or lower learning_rate if the weights diverged."
+        )
+
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        """
+        Do ``gradient_steps`` gradient steps on batches of the replay buffer.
+
+        :param gradient_steps: number of gradient steps
+        :param batch_size: minibatch size
+        :raises NonFiniteLossError: when a loss term is NaN or infinite (checked before each optimizer step)
+        """
         self.policy.set_training_mode(True)
         logged: dict[str, list[th.Tensor]] = {}
         for _ in range(gradient_steps):
@@ -387,12 +526,14 @@ class CRAR(OffPolicyAlgorithm):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             if self.loss_mode == "sum":
                 terms = self.compute_losses(data)
+                self._check_finite(terms)
                 total = th.stack([self.loss_weights[t] * v for t, v in terms.items()]).sum()
                 self._optimizer_step(self.policy.optimizer, total)
             else:
                 terms = {}
                 for term, optimizer in self.term_optimizers.items():
                     terms[term] = self.compute_losses(data, [term])[term]
+                    self._check_finite({term: terms[term]})
                     self._optimizer_step(optimizer, terms[term])
                 total = th.stack([self.loss_weights[t] * v.detach() for t, v in terms.items()]).sum()
             for term, value in terms.items():
@@ -461,14 +602,115 @@ class CRAR(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfCRAR:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
+        """
+        Train by interacting with the environment (see SB3's ``OffPolicyAlgorithm.learn``).
+
+        To resume a run from a checkpoint (``CheckpointCallback(save_replay_buffer=True)``): ``CRAR.load(path, env)``,
+        ``load_replay_buffer(...)``, then ``learn(remaining_timesteps, reset_num_timesteps=False)``: the counters, the
+        exploration and learning-rate schedules and the target refresh phase go on as in an uninterrupted run.
+
+        :param total_timesteps: number of environment steps (added to ``num_timesteps`` when not resetting)
+        :param callback: callback(s) called after every environment step
+        :param log_interval: dump the logs every ``log_interval`` episodes
+        :param tb_log_name: the name of the run for TensorBoard logging
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: Display a progress bar using tqdm and rich.
+        :return: the trained model
+        """
+        try:
+            return super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+        finally:
+            self._rollout_start = self.num_timesteps  # no rollout is left half done after learn() returns
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        # A model saved during the rollout (CheckpointCallback, EvalCallback) knows where the rollout began, so that
+        # resuming it finishes the rollout's work (see _setup_learn).
+        self._rollout_start = self.num_timesteps
+        return super().collect_rollouts(env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        total_timesteps, callback = super()._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
+        # Callbacks run after an environment step but before its progress and exploration update and before the
+        # rollout's gradient steps: a checkpoint saved then misses them. Resuming it does them first.
+        collected = self.num_timesteps - getattr(self, "_rollout_start", self.num_timesteps)
+        self._rollout_start = self.num_timesteps
+        if not reset_num_timesteps and collected > 0:
+            self._finish_interrupted_rollout(collected)
+        return total_timesteps, callback
+
+    def _finish_interrupted_rollout(self, collected: int) -> None:
+        """
+        The work an uninterrupted run did after the step at which a checkpoint was saved: that step's progress and
+        exploration update and, when the rollout was complete (``train_freq`` in steps), its gradient steps.
+
+        :param collected: environment steps (times the number of envs) of the interrupted rollout
+        """
+        self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+        self._on_step()
+        train_freq = self.train_freq
+        complete = (
+            isinstance(train_freq, TrainFreq)
+            and train_freq.unit == TrainFrequencyUnit.STEP
+            and collected >= train_freq.frequency * self.n_envs
+        )
+        if complete and self.num_timesteps > self.learning_starts:
+            gradient_steps = self.gradient_steps if self.gradient_steps >= 0 else collected
+            if gradient_steps > 0:
+                self.train(gradient_steps=gradient_steps, batch_size=self.batch_size)
+
+    def _setup_offline_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback,
+        reset_num_timesteps: bool,
+        tb_log_name: str,
+        progress_bar: bool,
+    ) -> tuple[int, BaseCallback]:
+        """SB3's ``_setup_learn``, with no environment reset when the model has no environment (offline training)."""
+        if self.env is not None:
+            total_timesteps, callback = super()._setup_learn(
+                total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+            )
+            return total_timesteps, callback
+        self.start_time = time.time_ns()
+        if self.ep_info_buffer is None or reset_num_timesteps:
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+            self._episode_num = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        if not self._custom_logger:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        return total_timesteps, self._init_callback(callback, progress_bar)
 
     def learn_offline(
         self: SelfCRAR,
@@ -485,7 +727,8 @@ class CRAR(OffPolicyAlgorithm):
         Fill the buffer first (:func:`sb3_crar.offline.collect_random_transitions`, or ``load_replay_buffer``).
         Callbacks are called after every gradient step, so ``EvalCallback(eval_env, eval_freq=2000)`` evaluates
         every 2000 gradient steps. In this mode ``num_timesteps`` (the logger's x-axis and the progress of the
-        learning-rate schedule) counts gradient steps.
+        learning-rate schedule) counts gradient steps. No environment is needed (a model loaded without one trains);
+        ``reset_num_timesteps=False`` resumes a run: ``gradient_steps`` more steps, on the same schedules.
 
         :param gradient_steps: number of gradient steps
         :param callback: callback(s) called after every gradient step
@@ -495,12 +738,15 @@ class CRAR(OffPolicyAlgorithm):
         :param progress_bar: Display a progress bar using tqdm and rich.
         :return: the trained model
         """
+        if not _is_int(gradient_steps) or gradient_steps < 1:
+            raise ValueError(f"gradient_steps: must be an integer >= 1, got {gradient_steps!r}")
         if self.replay_buffer is None or self.replay_buffer.size() == 0:
             raise ValueError("replay buffer: empty; collect transitions (collect_random_transitions) or load a buffer first")
-        total, callback = self._setup_learn(gradient_steps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        total, callback = self._setup_offline_learn(gradient_steps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         callback.on_training_start(locals(), globals())
         while self.num_timesteps < total:
             self.num_timesteps += 1
+            self._rollout_start = self.num_timesteps  # nothing is left undone when a callback saves the model
             self._update_current_progress_remaining(self.num_timesteps, total)
             self.train(1, self.batch_size)
             callback.update_locals(locals())
@@ -526,3 +772,39 @@ class CRAR(OffPolicyAlgorithm):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
+
+    def get_parameters(self) -> dict[str, dict]:
+        """
+        The state dicts of the policy and its optimizer, and in ``loss_mode="separate"`` those of the per-term
+        optimizers (so that a resumed run keeps their running averages).
+
+        :return: mapping of names to state dicts
+        """
+        params = super().get_parameters()
+        for term, optimizer in self.term_optimizers.items():
+            params[TERM_OPTIMIZER_PREFIX + term] = optimizer.state_dict()
+        return params
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | TensorDict,
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """
+        Load the parameters of :meth:`get_parameters` (per-term optimizer states included) from a dict or a saved zip.
+
+        :param load_path_or_dict: a saved model's path, or a dict of state dicts
+        :param exact_match: if True, the policy and optimizer state dicts must all be given
+        :param device: device on which to load the parameters
+        """
+        params = load_path_or_dict
+        if not isinstance(params, dict):
+            _, params, _ = load_from_zip_file(params, device=device)
+        params = dict(params or {})
+        term_states = {name: params.pop(name) for name in list(params) if name.startswith(TERM_OPTIMIZER_PREFIX)}
+        super().set_parameters(params, exact_match=exact_match, device=device)
+        for name, state in term_states.items():
+            optimizer = self.term_optimizers.get(name.removeprefix(TERM_OPTIMIZER_PREFIX))
+            if optimizer is not None:
+                optimizer.load_state_dict(state)  # type: ignore[arg-type]

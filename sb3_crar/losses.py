@@ -105,10 +105,15 @@ def ball_loss(x: th.Tensor) -> th.Tensor:
     """
     L_d2(θe) = max(‖e(s1; θe)‖∞² − 1, 0): keeps abstract states inside the L∞ ball of radius 1.
 
-    :param x: e(s), shape ``(batch, *latent)``
+    A structured abstract state ``(batch, C, h, w)`` is a feature vector of C channels at each of its h × w
+    locations: the L∞ norm is taken over the channels at each location and the penalty averaged over the locations,
+    as in the paper's reference code (one max over all C·h·w features would penalise a single location per sample).
+
+    :param x: e(s), shape ``(batch, n)`` or ``(batch, C, h, w)``
     :return: the mean penalty
     """
-    return F.relu(x.flatten(1).abs().amax(dim=1).pow(2) - 1.0).mean()
+    norm = x.abs().amax(dim=1)  # (batch,) or (batch, h, w)
+    return F.relu(norm.pow(2) - 1.0).mean()
 
 
 def interpretability_loss(

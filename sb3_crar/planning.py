@@ -71,6 +71,64 @@ def resolve_branching(branching: int | list[int] | tuple[int, ...] | None, depth
     return levels[:depth]
 
 
+#: Default of ``max_planning_nodes``: the most nodes the planning tree of one observation may have. The tree is
+#: expanded whole before the backup, so its size is the time and memory of one action (on one CPU thread, the
+#: catcher's depth-18 tree of 524,287 nodes takes about 0.8 s per action; depth 19 is over the limit).
+MAX_PLANNING_NODES = 10**6
+
+
+def tree_size(branching: list[int]) -> int:
+    """
+    Number of nodes of the tree that :func:`plan` expands for one observation: the root, then
+    ``b_0``, ``b_0 b_1``, ... nodes at the levels below.
+
+    :param branching: the resolved branching (from :func:`resolve_branching`), one entry per level, the root first
+    :return: the number of nodes, the root included (1 at depth 0)
+    """
+    total = width = 1
+    for b in branching:
+        width *= b
+        total += width
+    return total
+
+
+def check_planning_tree(
+    branching: int | list[int] | tuple[int, ...] | None, depth: int, n_actions: int, max_nodes: int
+) -> list[int]:
+    """
+    Resolve the planning settings and check the size of their tree before anything is expanded.
+
+    :param branching: the user's branching setting (see :func:`resolve_branching`)
+    :param depth: planning depth D (>= 0)
+    :param n_actions: number of discrete actions
+    :param max_nodes: the most nodes the tree of one observation may have (``max_planning_nodes``, an integer >= 1)
+    :return: the resolved branching, as :func:`resolve_branching`
+    :raises ValueError: on an invalid setting, or when the tree has more than ``max_nodes`` nodes
+    """
+    if not isinstance(max_nodes, (int, np.integer)) or isinstance(max_nodes, bool) or max_nodes < 1:
+        raise ValueError(f"max_planning_nodes: must be an integer >= 1 (e.g. 10**7), got {max_nodes!r}")
+    advice = "lower planning_depth or planning_branching, or raise max_planning_nodes"
+    if isinstance(depth, (int, np.integer)) and not isinstance(depth, bool) and depth >= max_nodes:
+        # every level holds at least one node: refuse before building a list of ``depth`` entries
+        raise ValueError(
+            f"planning_depth={depth}: the planning tree has at least {depth + 1:,} nodes per observation, more than "
+            f"max_planning_nodes={max_nodes:,}; {advice}"
+        )
+    levels = resolve_branching(branching, depth, n_actions)
+    total = width = 1
+    for b in levels:
+        width *= b
+        total += width
+        if total > max_nodes:
+            count = f"{tree_size(levels):,}" if len(levels) <= 1000 else f"more than {max_nodes:,}"
+            raise ValueError(
+                f"planning_depth={depth}, planning_branching={branching!r}: the planning tree has {count} nodes per "
+                f"observation (branching {levels[:8]}{'...' if len(levels) > 8 else ''}), more than "
+                f"max_planning_nodes={max_nodes:,}; {advice}"
+            )
+    return levels
+
+
 def plan(
     model: AbstractModel,
     x: th.Tensor,

@@ -25,7 +25,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_crar.planning import plan, resolve_branching
+from sb3_crar.planning import MAX_PLANNING_NODES, check_planning_tree, plan
 
 #: Hidden layer sizes of the dense parts, from the paper's appendix.
 DEFAULT_NET_ARCH: dict[str, list[int]] = {
@@ -60,10 +60,15 @@ def create_mlp(input_dim: int, hidden: list[int], output_dim: int, activation_fn
     return nn.Sequential(*layers)
 
 
+#: Activations that are non-decreasing, so that a max-pooling commutes with them.
+MONOTONE_ACTIVATIONS: tuple[type[nn.Module], ...] = (nn.Tanh, nn.ReLU, nn.Sigmoid, nn.ELU, nn.LeakyReLU, nn.Identity)
+
+
 def conv_stack(in_channels: int, spec: list[tuple[int, int] | str], activation_fn: type[nn.Module] = nn.Tanh) -> nn.Sequential:
     """
     Convolutions with "same" padding and stride 1, each followed by ``activation_fn``; ``"pool2"``/``"pool3"`` entries
-    are max-poolings of that size.
+    are max-poolings of that size. A pooling that follows a monotone activation is applied before it (the same
+    function, computed on fewer elements); the convolutions' indices in the ``nn.Sequential`` do not change.
 
     :param in_channels: input channels
     :param spec: list of ``(channels, kernel_size)`` or ``"poolK"``
@@ -74,7 +79,13 @@ def conv_stack(in_channels: int, spec: list[tuple[int, int] | str], activation_f
     channels = in_channels
     for item in spec:
         if isinstance(item, str):
-            layers.append(nn.MaxPool2d(int(item.removeprefix("pool"))))
+            pool = nn.MaxPool2d(int(item.removeprefix("pool")))
+            if layers and isinstance(layers[-1], MONOTONE_ACTIVATIONS):
+                # max-pool before the activation: the same function (the activation is non-decreasing, so
+                # pool(act(z)) = act(pool(z))) with the activation evaluated on 1/k² of the elements
+                layers.insert(len(layers) - 1, pool)
+            else:
+                layers.append(pool)
         else:
             out, kernel = item
             if kernel % 2 == 0:  # "same" padding of an even kernel: one more row/column after than before
@@ -98,6 +109,20 @@ TRANSITION_CONVS: list[tuple[int, int] | str] = [(16, 1), (32, 2), (64, 3), (32,
 def _conv_output_shape(net: nn.Module, shape: tuple[int, ...]) -> tuple[int, ...]:
     with th.no_grad():
         return tuple(net(th.zeros(1, *shape)).shape[1:])
+
+
+class _ToContiguous(th.autograd.Function):
+    """``x.contiguous()`` (NCHW) whose backward returns the gradient channels-last, the layout of ``x``, so that the
+    backward of the convolutions and poolings before it stays channels-last too (plain ``contiguous`` hands them an
+    NCHW gradient, and each layer converts it)."""
+
+    @staticmethod
+    def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
+        return x.contiguous()
+
+    @staticmethod
+    def backward(ctx: Any, grad: th.Tensor) -> th.Tensor:
+        return grad.contiguous(memory_format=th.channels_last)
 
 
 class CRARCnnEncoder(BaseFeaturesExtractor):
@@ -142,11 +167,19 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
             head = nn.Conv2d(trunk_shape[0], latent_channels, 1)
         super().__init__(observation_space, int(np.prod(out_shape)))
         self.latent_shape = out_shape
+        self.latent_channels = latent_channels
         self.trunk = trunk
         self.head = head
+        # channels-last (NHWC) convolution weights: the convolutions then run and return NHWC, where oneDNN's
+        # convolutions and PyTorch's max-pooling are several times faster on CPU than in NCHW; the dense layers
+        # read the features in NCHW order (flatten copies), so the function and its parameters are unchanged
+        self.to(memory_format=th.channels_last)  # type: ignore[call-overload]
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        return self.head(self.trunk(observations * 2.0 - 1.0))
+        features = self.trunk(observations * 2.0 - 1.0)
+        if self.latent_channels is None:  # the dense head reads the features in NCHW order
+            features = _ToContiguous.apply(features)
+        return self.head(features)
 
 
 class CRARMlpEncoder(BaseFeaturesExtractor):
@@ -293,6 +326,8 @@ class CRARPolicy(BasePolicy):
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
     :param decoder: also build a decoder d(x) to the observation (the auto-encoder ablation's reconstruction loss;
         CRAR sets it when ``loss_weights["reconstruction"] > 0``)
+    :param max_planning_nodes: the most nodes the planning tree of one observation may have; larger planning
+        settings are refused (see :func:`sb3_crar.planning.check_planning_tree`)
     """
 
     def __init__(
@@ -311,6 +346,7 @@ class CRARPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
         optimizer_kwargs: dict[str, Any] | None = None,
         decoder: bool = False,
+        max_planning_nodes: int = MAX_PLANNING_NODES,
     ):
         if not isinstance(action_space, spaces.Discrete):
             raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
@@ -326,7 +362,8 @@ class CRARPolicy(BasePolicy):
         if unknown:
             raise ValueError(f"net_arch: unknown keys {sorted(unknown)}; accepted keys are {sorted(DEFAULT_NET_ARCH)}")
         if optimizer_kwargs is None and optimizer_class is th.optim.RMSprop:
-            optimizer_kwargs = {"alpha": 0.9, "eps": 1e-4}
+            # the paper's RMSprop; foreach: one multi-tensor update instead of one per parameter (same arithmetic)
+            optimizer_kwargs = {"alpha": 0.9, "eps": 1e-4, "foreach": True}
         super().__init__(
             observation_space,
             action_space,
@@ -341,12 +378,26 @@ class CRARPolicy(BasePolicy):
         self.latent_channels = None if latent_channels is None else int(latent_channels)
         self.net_arch = {**DEFAULT_NET_ARCH, **(net_arch or {})}
         self._user_net_arch = net_arch
+        self.max_planning_nodes = max_planning_nodes
         self.planning_depth = planning_depth
         self.planning_branching = planning_branching
         self.with_decoder = bool(decoder)
         self._build(lr_schedule)
 
     # -- planning settings, validated on every change --------------------------------------------------------------
+    @property
+    def max_planning_nodes(self) -> int:
+        """The most nodes the planning tree of one observation may have."""
+        return self._max_planning_nodes
+
+    @max_planning_nodes.setter
+    def max_planning_nodes(self, max_nodes: int) -> None:
+        if hasattr(self, "_planning_branching"):
+            check_planning_tree(self._planning_branching, self._planning_depth, self.n_actions, max_nodes)
+        else:
+            check_planning_tree(None, 0, self.n_actions, max_nodes)
+        self._max_planning_nodes: int = int(max_nodes)
+
     @property
     def planning_depth(self) -> int:
         """Planning depth D (0: act greedily on Q)."""
@@ -356,9 +407,9 @@ class CRARPolicy(BasePolicy):
     def planning_depth(self, depth: int) -> None:
         if not isinstance(depth, (int, np.integer)) or isinstance(depth, bool) or depth < 0:
             raise ValueError(f"planning_depth: must be an integer >= 0, got {depth!r}")
-        self._planning_depth = int(depth)
         if hasattr(self, "_planning_branching"):
-            resolve_branching(self._planning_branching, self._planning_depth, self.n_actions)
+            check_planning_tree(self._planning_branching, depth, self.n_actions, self.max_planning_nodes)
+        self._planning_depth = int(depth)
 
     @property
     def planning_branching(self) -> int | list[int] | None:
@@ -367,7 +418,7 @@ class CRARPolicy(BasePolicy):
 
     @planning_branching.setter
     def planning_branching(self, branching: int | list[int] | None) -> None:
-        resolve_branching(branching, self.planning_depth, int(self.action_space.n))  # type: ignore[attr-defined]
+        check_planning_tree(branching, self.planning_depth, self.n_actions, self.max_planning_nodes)
         self._planning_branching = list(branching) if isinstance(branching, (list, tuple)) else branching
 
     # -- networks ----------------------------------------------------------------------------------------------------
@@ -493,7 +544,8 @@ class CRARPolicy(BasePolicy):
         x = self.encode(obs)
         if self.planning_depth == 0:
             return self.q_values(x).argmax(dim=1)
-        branching = resolve_branching(self.planning_branching, self.planning_depth, self.n_actions)
+        # the tree's size is checked before it is expanded (max_planning_nodes may have changed since the setters)
+        branching = check_planning_tree(self.planning_branching, self.planning_depth, self.n_actions, self.max_planning_nodes)
         actions, _ = plan(self, x, branching)
         return actions
 
@@ -516,6 +568,7 @@ class CRARPolicy(BasePolicy):
                 net_arch=self._user_net_arch,
                 planning_depth=self.planning_depth,
                 planning_branching=self.planning_branching,
+                max_planning_nodes=self.max_planning_nodes,
                 lr_schedule=self._dummy_schedule,
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
@@ -549,6 +602,7 @@ class CnnPolicy(CRARPolicy):
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
     :param decoder: also build a decoder d(x) to the observation (the auto-encoder ablation's reconstruction loss;
         CRAR sets it when ``loss_weights["reconstruction"] > 0``)
+    :param max_planning_nodes: the most nodes the planning tree of one observation may have
     """
 
     def __init__(
@@ -567,6 +621,7 @@ class CnnPolicy(CRARPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
         optimizer_kwargs: dict[str, Any] | None = None,
         decoder: bool = False,
+        max_planning_nodes: int = MAX_PLANNING_NODES,
     ):
         is_3d_box = isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 3
         if features_extractor_class is CRARCnnEncoder and not (
@@ -591,4 +646,5 @@ class CnnPolicy(CRARPolicy):
             optimizer_class,
             optimizer_kwargs,
             decoder,
+            max_planning_nodes,
         )

@@ -433,3 +433,57 @@ def test_sb3_keeps_channel_first_images() -> None:
     model = DQN("CnnPolicy", gym.make("CRAR/Catcher-v0"), buffer_size=100, learning_starts=10, device="cpu")
     assert not isinstance(model.get_env(), VecTransposeImage)
     model.learn(20)
+
+
+# ---------------------------------------------------------------- fuzz
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_random_steps_stay_in_the_observation_space(env_id: str) -> None:
+    env = gym.make(env_id)
+    space, n_actions = env.observation_space, int(env.action_space.n)  # type: ignore[attr-defined]
+    rng = np.random.default_rng(0)
+    as_types = (int, np.int64, np.int32, np.uint8, lambda a: np.array(a), lambda a: np.array([a]))
+    obs, _ = env.reset(seed=0)
+    assert space.contains(obs)
+    episodes = 0
+    for _ in range(10_000):
+        action = as_types[int(rng.integers(len(as_types)))](int(rng.integers(n_actions)))
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert space.contains(obs)
+        assert isinstance(reward, float) and np.isfinite(reward)
+        assert isinstance(terminated, bool) and isinstance(truncated, bool) and isinstance(info, dict)
+        if terminated or truncated:
+            episodes += 1
+            obs, _ = env.reset()
+            assert space.contains(obs)
+    assert episodes >= 10_000 // 500  # every env ends its episodes (the simple maze by its 500-step cap)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("action", [-1, "n", 1.5, None, "1", np.float32(0.0), True, np.array([0, 1]), np.array([])])
+def test_invalid_actions_are_refused_and_change_nothing(env_id: str, action: object) -> None:
+    env = gym.make(env_id).unwrapped
+    n_actions = int(env.action_space.n)  # type: ignore[attr-defined]
+    if isinstance(action, str) and action == "n":
+        action = n_actions
+    obs, info = env.reset(seed=0)
+    with pytest.raises(ValueError, match=rf"action must be an integer in \[0, {n_actions - 1}\]"):
+        env.step(action)
+    # the refused action left the state as it was: the same step from a fresh copy gives the same result
+    reference = gym.make(env_id).unwrapped
+    reference.reset(seed=0)
+    after, after_ref = env.step(0), reference.step(0)
+    assert np.array_equal(after[0], after_ref[0]) and after[1:] == after_ref[1:]
+
+
+def test_key_maze_agent_starts_in_the_top_left_corner():
+    """The paper's appendix: "the agent starts in the top left corner"; no wall is ever drawn there."""
+    env = gym.make("CRAR/KeyMaze-v0")
+    env.reset(seed=0)
+    for _ in range(200):
+        _, info = env.reset()
+        assert info["agent_pos"] == (1, 1)
+        assert not env.unwrapped.walls[1, 1]
+        assert (1, 1) not in info["keys"]

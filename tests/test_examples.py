@@ -31,19 +31,25 @@ def test_simple_maze_writes_metrics_and_figures(tmp_path):
     assert not (tmp_path / "dataset.pkl").exists()
 
 
-def test_key_maze_writes_score_curves_and_agents(tmp_path):
+def test_key_maze_writes_one_result_file_per_agent_and_seed(tmp_path):
     _run(
         "key_maze.py",
         *("--gradient-steps", "4", "--eval-freq", "2", "--eval-steps", "10", "--transitions", "100"),
-        *("--output-dir", str(tmp_path)),
+        *("--final-mazes", "3", "--diagnostic-mazes", "1", "--save-agents", "--output-dir", str(tmp_path)),
     )
-    results = json.loads((tmp_path / "results.json").read_text())
-    assert set(results["summary"]) == {"crar_D0", "crar_D1", "crar_D3", "crar_D6", "model_based_D3", "ddqn"}
-    for row in results["summary"].values():
-        assert -5.0 <= row["final_running_mean"] <= 3.0
-    assert [row["gradient_steps"] for row in results["runs"]["crar_seed0"]["history"]] == [2, 4]
-    for name in ("scores.png", "crar_seed0.zip", "ddqn_seed0.zip"):
-        assert (tmp_path / name).stat().st_size > 0
+    crar = json.loads((tmp_path / "runs" / "crar_seed0.json").read_text())
+    ddqn = json.loads((tmp_path / "runs" / "ddqn_seed0.json").read_text())
+    assert set(crar["final"]) == {"crar_D0", "crar_D1", "crar_D3", "crar_D6", "model_based_D3"} and set(ddqn["final"]) == {
+        "ddqn"
+    }
+    for result in (crar, ddqn):
+        assert all(-5.0 <= value <= 3.0 for value in result["final"].values())
+        assert [row["gradient_steps"] for row in result["history"]] == [2, 4]
+        assert "--eval-steps" in result["meta"]["argv"] and result["meta"]["commit"] and result["meta"]["machine"]["cpu"]
+        assert 0.0 <= result["diagnostics"]["held_out_mazes"]["good_action_rate_D0"] <= 1.0
+    assert 0.0 <= crar["diagnostics"]["held_out_mazes"]["good_action_rate_D6"] <= 1.0
+    for name in ("crar_seed0.zip", "ddqn_seed0.zip"):
+        assert (tmp_path / "agents" / name).stat().st_size > 0
 
 
 def test_catcher_writes_catch_rates_and_figures(tmp_path):

@@ -68,6 +68,14 @@ def test_ball_loss():
     assert losses.ball_loss(x).item() == pytest.approx((0.0 + 3.0 + 8.0) / 3)
 
 
+def test_ball_loss_structured_is_per_location():
+    """Structured state: the max over channels at each location, then the mean over locations and samples."""
+    x = th.zeros(1, 2, 2, 2)
+    x[0, 0, 0, 0] = 2.0  # location (0, 0): max over channels 2 -> 4 - 1 = 3
+    x[0, 1, 1, 1] = -3.0  # location (1, 1): 9 - 1 = 8; the two other locations: 0
+    assert losses.ball_loss(x).item() == pytest.approx((3.0 + 8.0 + 0.0 + 0.0) / 4)
+
+
 def test_interpretability_loss():
     tau = th.tensor([[2.0, 0.0, 7.0], [0.0, -1.0, 7.0], [1.0, 1.0, 0.0]])
     actions = th.tensor([0, 0, 1])

@@ -7,7 +7,7 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
-from sb3_crar.planning import plan, resolve_branching
+from sb3_crar.planning import MAX_PLANNING_NODES, check_planning_tree, plan, resolve_branching, tree_size
 from sb3_crar.policies import CnnPolicy
 
 
@@ -151,3 +151,35 @@ def test_pure_model_based_planner_at_depth_one_is_the_best_reward():
         _, q_plan = plan(model, x, [4], model_based_only=True)
         rewards = th.stack([model.reward(x, th.full((5,), a)) for a in range(4)], dim=1)
     th.testing.assert_close(q_plan, rewards)
+
+
+@pytest.mark.parametrize("depth", [0, 1, 2, 4])
+@pytest.mark.parametrize("branching", [None, 1, 3, [4, 2, 1, 3]])
+def test_tree_size_counts_the_nodes_plan_expands(depth, branching):
+    model = RandomModel(latent_dim=3, n_actions=4, seed=0)
+    expanded = []
+    next_state = model.next_state
+    model.next_state = lambda x, actions: expanded.append(x.shape[0]) or next_state(x, actions)  # type: ignore[method-assign]
+    levels = resolve_branching(branching, depth, 4)
+    with th.no_grad():
+        plan(model, th.randn(1, 3), levels)
+    assert tree_size(levels) == 1 + sum(expanded)
+
+
+def test_tree_size_values():
+    assert tree_size([]) == 1
+    assert tree_size([2] * 60) == 2**61 - 1
+    assert tree_size([4, 2, 2]) == 1 + 4 + 8 + 16
+    assert MAX_PLANNING_NODES == 10**6
+
+
+def test_check_planning_tree():
+    assert check_planning_tree(None, 3, 4, 29) == [4, 2, 2]
+    with pytest.raises(ValueError, match=r"planning_depth=3, planning_branching=None: .* 29 nodes .*max_planning_nodes=28"):
+        check_planning_tree(None, 3, 4, 28)
+    with pytest.raises(ValueError, match="at least 1,000,000,000,001 nodes"):
+        check_planning_tree(1, 10**12, 4, 10**6)  # refused before a list of 10^12 levels is built
+    with pytest.raises(ValueError, match="max_planning_nodes: must be an integer >= 1"):
+        check_planning_tree(None, 1, 4, 0)
+    with pytest.raises(ValueError, match="planning_branching"):
+        check_planning_tree(5, 2, 4, 100)  # the settings themselves are still checked

@@ -1,5 +1,7 @@
 """What users pass is checked at construction, with an error that names the parameter."""
 
+import time
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -86,3 +88,161 @@ def test_wrong_observation_shape_at_predict():
     model = CRAR("MlpPolicy", "CartPole-v1")
     with pytest.raises(ValueError):
         model.predict(np.zeros(5, np.float32))
+
+
+# -- every setting is checked before anything trains -----------------------------------------------------------------
+REFUSED = [
+    ("batch_size", dict(batch_size=0)),
+    ("batch_size", dict(batch_size=-3)),
+    ("batch_size", dict(batch_size=8.0)),
+    ("gamma", dict(gamma=2.0)),
+    ("gamma", dict(gamma=-0.1)),
+    ("gamma", dict(gamma=float("nan"))),
+    ("learning_starts", dict(learning_starts=-5)),
+    ("buffer_size", dict(buffer_size=0)),
+    ("tau", dict(tau=0.0)),
+    ("tau", dict(tau=1.5)),
+    ("gradient_steps", dict(gradient_steps=-2)),
+    ("gradient_steps", dict(gradient_steps=1.5)),
+    ("train_freq", dict(train_freq=0)),
+    ("train_freq", dict(train_freq=(0, "step"))),
+    ("train_freq", dict(train_freq=(4, "epoch"))),
+    ("train_freq", dict(train_freq=(2.0, "step"))),
+    ("train_freq", dict(train_freq="4")),
+    ("exploration_fraction", dict(exploration_fraction=1.5)),
+    ("exploration_fraction", dict(exploration_fraction=-0.1)),
+    ("exploration_initial_eps", dict(exploration_initial_eps=1.1)),
+    ("exploration_final_eps", dict(exploration_final_eps=-0.5)),
+    ("max_grad_norm", dict(max_grad_norm=0.0)),
+    ("max_grad_norm", dict(max_grad_norm=-1.0)),
+    ("learning_rate", dict(learning_rate=0.0)),
+    ("learning_rate", dict(learning_rate=-1e-3)),
+    ("learning_rate", dict(learning_rate=float("inf"))),
+    ("latent_dim", dict(policy_kwargs=dict(latent_dim=0))),
+    ("latent_dim", dict(policy_kwargs=dict(latent_dim=2.5))),
+    ("max_planning_nodes", dict(max_planning_nodes=0)),
+    ("max_planning_nodes", dict(max_planning_nodes=1.5)),
+    ("target_update_interval", dict(target_update_interval=0)),
+    ("lr_decay_factor", dict(lr_decay_factor=1.5)),
+    ("distance_constant", dict(distance_constant=0.0)),
+]
+
+
+@pytest.mark.parametrize("name, kwargs", REFUSED, ids=[f"{name}={list(kw.values())[0]}" for name, kw in REFUSED])
+def test_refused_setting_names_the_parameter(name, kwargs):
+    with pytest.raises(ValueError, match=name):
+        CRAR("MlpPolicy", "CartPole-v1", **kwargs)
+
+
+def test_latent_channels_zero_is_refused_at_construction():
+    with pytest.raises(ValueError, match="latent_channels.*>= 1"):
+        CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, policy_kwargs=dict(latent_channels=0))
+
+
+def test_error_messages_give_the_accepted_range():
+    with pytest.raises(ValueError, match=r"gamma: must be in \[0.0, 1.0\], got 2.0"):
+        CRAR("MlpPolicy", "CartPole-v1", gamma=2.0)
+    with pytest.raises(ValueError, match=r"tau: must be in \(0.0, 1.0\]"):
+        CRAR("MlpPolicy", "CartPole-v1", tau=0.0)
+    with pytest.raises(ValueError, match="batch_size: must be an integer >= 1, got 0"):
+        CRAR("MlpPolicy", "CartPole-v1", batch_size=0)
+    with pytest.raises(ValueError, match=r"gradient_steps: must be an integer >= 0 .*, or -1"):
+        CRAR("MlpPolicy", "CartPole-v1", gradient_steps=-2)
+    with pytest.raises(ValueError, match=r"train_freq: .*'step' or 'episode'"):
+        CRAR("MlpPolicy", "CartPole-v1", train_freq=(4, "epoch"))
+
+
+def test_episode_train_freq_needs_one_env():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    with pytest.raises(ValueError, match="train_freq.*n_envs=2"):
+        CRAR("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2), train_freq=(1, "episode"))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(gamma=0.0),
+        dict(gamma=1.0),
+        dict(tau=1.0, learning_starts=0, buffer_size=1, batch_size=1),
+        dict(gradient_steps=-1),
+        dict(gradient_steps=0),
+        dict(train_freq=(2, "episode")),
+        dict(exploration_fraction=0.0, exploration_initial_eps=0.0, exploration_final_eps=1.0),
+        dict(max_grad_norm=None),
+        dict(learning_rate=lambda progress: 1e-3 * progress),
+        dict(learning_rate=np.float32(1e-3), batch_size=np.int64(4)),
+    ],
+)
+def test_edge_values_are_accepted(kwargs):
+    CRAR("MlpPolicy", "CartPole-v1", **kwargs)
+
+
+def test_batch_size_zero_fails_before_training():
+    """The issue's report: ``batch_size=0`` used to fail deep inside train() with 'not enough values to unpack'."""
+    with pytest.raises(ValueError, match="batch_size"):
+        CRAR("MlpPolicy", "CartPole-v1", batch_size=0, learning_starts=10).learn(20)
+
+
+# -- the planning tree's size is checked before it is expanded ------------------------------------------------------
+def test_planning_depth_60_is_refused_instantly_at_construction():
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match=r"planning_depth=60.*2,305,843,009,213,693,951 nodes.*max_planning_nodes=1,000,000"):
+        CRAR("CnnPolicy", "CRAR/Catcher-v0", planning_depth=60)
+    assert time.perf_counter() - start < 1.0
+
+
+def test_planning_depth_60_is_refused_instantly_by_the_setter():
+    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, planning_depth=3)
+    for depth in (60, 22, 10**12):
+        start = time.perf_counter()
+        with pytest.raises(ValueError, match="planning_depth.*max_planning_nodes"):
+            model.planning_depth = depth
+        assert time.perf_counter() - start < 0.1
+    # a refused setting changes nothing
+    assert model.planning_depth == model.policy.planning_depth == 3
+    assert model.policy_kwargs["planning_depth"] == 3
+    with pytest.raises(ValueError, match="planning_depth"):
+        model.policy.planning_depth = 60
+    assert model.policy.planning_depth == 3
+
+
+def test_planning_branching_setter_checks_the_tree_size():
+    model = CRAR("CnnPolicy", "CRAR/KeyMaze-v0", buffer_size=10, planning_depth=10)  # [4, 2, ...]: 4,093 nodes
+    with pytest.raises(ValueError, match=r"planning_branching=4.*1,398,101 nodes"):
+        model.planning_branching = 4  # [4, 4, ...]: (4^11 - 1) / 3 nodes
+    assert model.planning_branching is None and model.policy.planning_branching is None
+    model.planning_branching = 3
+    assert model.policy.planning_branching == 3
+
+
+def test_max_planning_nodes_raises_and_lowers_the_limit(tmp_path):
+    with pytest.raises(ValueError, match="max_planning_nodes=100"):
+        CRAR("MlpPolicy", "CartPole-v1", planning_depth=6, max_planning_nodes=100)  # 127 nodes
+    model = CRAR("MlpPolicy", "CartPole-v1", planning_depth=6, max_planning_nodes=127, buffer_size=10)
+    assert model.policy.max_planning_nodes == 127
+    with pytest.raises(ValueError, match="max_planning_nodes=126"):
+        model.max_planning_nodes = 126
+    assert model.max_planning_nodes == model.policy.max_planning_nodes == 127
+    model.max_planning_nodes = 10**7
+    model.planning_depth = 22  # 8,388,607 nodes: allowed by the raised limit
+    model.save(tmp_path / "crar.zip")
+    loaded = CRAR.load(tmp_path / "crar.zip")
+    assert loaded.max_planning_nodes == loaded.policy.max_planning_nodes == 10**7
+    assert loaded.planning_depth == loaded.policy.planning_depth == 22
+    with pytest.raises(ValueError, match="max_planning_nodes"):
+        CRAR.load(tmp_path / "crar.zip", max_planning_nodes=1000)
+    relaxed = CRAR.load(tmp_path / "crar.zip", max_planning_nodes=10**8)
+    assert relaxed.policy.max_planning_nodes == 10**8
+
+
+def test_max_planning_nodes_in_policy_kwargs():
+    model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(max_planning_nodes=50))
+    assert model.max_planning_nodes == model.policy.max_planning_nodes == 50
+
+
+def test_predict_checks_the_tree_before_expanding_it():
+    model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, planning_depth=4)
+    model.policy._max_planning_nodes = 10  # bypasses the setters: predict() still refuses
+    with pytest.raises(ValueError, match=r"planning_depth=4.*31 nodes.*max_planning_nodes=10"):
+        model.predict(np.zeros(4, np.float32), deterministic=True)

@@ -1,0 +1,506 @@
+"""
+Gradient-step benchmark: ``CRAR.train()`` against SB3's ``DQN.train()`` with the same encoder module, and against a
+baseline commit of this repository.
+
+Each source tree (this checkout, and the baseline's files from ``git archive``) is timed in a worker process of its
+own, with the tree first on ``sys.path``, so both trees are measured in the same run, interleaved round by round, each
+with its own process-wide state (the memory allocator's settings among them). A worker builds every configuration,
+fills each replay buffer with random transitions, counts the FLOPs of a step (``torch.utils.flop_counter``), then
+answers the parent's timing requests; between rounds it measures its own 1-thread fp32 matrix-multiply rate, so a
+step's efficiency (achieved GFLOP/s ÷ GEMM GFLOP/s) compares like with like.
+
+Run directly for this table alone::
+
+    python benchmarks/step.py --baseline ed6c3d9            # full size
+    python benchmarks/step.py --baseline ed6c3d9 --quick    # seconds
+"""
+
+import argparse
+import json
+import os
+import shlex
+import statistics
+import subprocess
+import sys
+import tarfile
+import time
+from dataclasses import asdict, dataclass, field
+from functools import partial
+from io import BytesIO
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINE_DIR = ROOT / "benchmarks" / ".baseline"
+BATCH_SIZE = 32
+SEED = 0
+#: Marks the worker's protocol lines on its standard output (anything else it prints is ignored).
+PROTOCOL = "@step-worker "
+#: Square matrix size of the GEMM rate measurement.
+GEMM_SIZE = 512
+
+#: Operator groups of the time breakdown (first match wins; the rest is "other").
+OP_GROUPS: list[tuple[str, tuple[str, ...]]] = [
+    ("convolution backward", ("convolution_backward",)),
+    ("convolution forward", ("mkldnn_convolution", "_convolution", "conv2d", "convolution")),
+    ("max-pooling", ("max_pool2d",)),
+    ("tanh", ("tanh",)),
+    ("dense layers (mm, addmm)", ("addmm", "aten::mm", "aten::bmm")),
+    ("memory (copy, fill, zero, pad)", ("copy_", "fill_", "zero_", "constant_pad_nd", "cat", "_to_copy", "empty")),
+    ("optimizer and clipping", ("RMSprop", "Optimizer", "_foreach", "linalg_vector_norm", "addcdiv", "addcmul")),
+]
+
+
+@dataclass
+class StepConfig:
+    """
+    One row of the gradient-step table.
+
+    :param env_id: environment
+    :param algo: ``"DQN"`` or ``"CRAR"``
+    :param latent: ``"vector 3"`` or ``"structured 3x8x8"``
+    :param loss_mode: CRAR's ``loss_mode`` (``"-"`` for DQN)
+    :param options: extra CRAR keyword arguments (a tree that does not know one skips the row)
+    :param baseline_row: label of the DQN row this row is compared to (None for DQN rows)
+    """
+
+    env_id: str
+    algo: str
+    latent: str
+    loss_mode: str = "-"
+    options: dict[str, Any] = field(default_factory=dict)
+    baseline_row: str | None = None
+
+    @property
+    def label(self) -> str:
+        """A unique name of the row."""
+        extra = " ".join(f"{k}={v}" for k, v in self.options.items())
+        return " ".join(p for p in [self.algo, self.env_id.removeprefix("CRAR/"), self.latent, self.loss_mode, extra] if p)
+
+
+def step_configs(separate_envs: tuple[str, ...], stop_gradient: bool = True) -> list[StepConfig]:
+    """
+    The rows of the table: per environment, DQN, then CRAR with the paper's semantics (and its stop-gradient variant).
+
+    :param separate_envs: environments on which ``loss_mode="separate"`` (several times slower) is timed too
+    :param stop_gradient: add the ``stop_gradient_next=True`` rows
+    :return: the configurations, DQN first for each environment
+    """
+    configs: list[StepConfig] = []
+    for env_id in ["CRAR/Catcher-v0", "CRAR/KeyMaze-v0"]:
+        dqn = StepConfig(env_id, "DQN", "vector 3")
+        configs.append(dqn)
+        latents = ["vector 3", "structured 3x8x8"] if env_id == "CRAR/KeyMaze-v0" else ["vector 3"]
+        for latent in latents:
+            configs.append(StepConfig(env_id, "CRAR", latent, "sum", baseline_row=dqn.label))
+            if stop_gradient and latent == "vector 3":
+                configs.append(StepConfig(env_id, "CRAR", latent, "sum", {"stop_gradient_next": True}, dqn.label))
+            if env_id in separate_envs:
+                configs.append(StepConfig(env_id, "CRAR", latent, "separate", baseline_row=dqn.label))
+    return configs
+
+
+# -- inside a worker ------------------------------------------------------------------------------------------------
+def build_model(config: StepConfig, buffer_fill: int) -> Any:
+    """
+    Build a configuration with the ``sb3_crar`` of this process: SB3's DQN with CRAR's encoder (``CRARCnnEncoder``,
+    3 features) and CRAR's Q head (dense 20, 50, 20, tanh), or CRAR with the paper's settings; batch 32, RMSprop.
+
+    :param config: the row
+    :param buffer_fill: replay buffer size and ``learning_starts``
+    :return: the model, its buffer not filled yet
+    """
+    import torch as th
+    from stable_baselines3 import DQN
+
+    from sb3_crar import CRAR
+    from sb3_crar.policies import CRARCnnEncoder
+
+    common: dict[str, Any] = dict(
+        buffer_size=buffer_fill, learning_starts=buffer_fill, batch_size=BATCH_SIZE, seed=SEED, device="cpu"
+    )
+    if config.algo == "DQN":
+        policy_kwargs = dict(
+            features_extractor_class=CRARCnnEncoder,
+            features_extractor_kwargs=dict(latent_dim=3),
+            net_arch=[20, 50, 20],
+            activation_fn=th.nn.Tanh,
+            normalize_images=True,
+            optimizer_class=th.optim.RMSprop,
+            optimizer_kwargs=dict(alpha=0.9, eps=1e-4),
+        )
+        return DQN(
+            "CnnPolicy",
+            config.env_id,
+            learning_rate=5e-4,
+            gamma=0.9,
+            target_update_interval=1000,
+            max_grad_norm=1.0,
+            policy_kwargs=policy_kwargs,
+            **common,
+        )
+    latent = dict(latent_channels=3) if config.latent.startswith("structured") else dict(latent_dim=3)
+    return CRAR(
+        "CnnPolicy",
+        config.env_id,
+        target_update_interval=1000,
+        loss_mode=config.loss_mode,
+        policy_kwargs=latent,
+        **config.options,
+        **common,
+    )
+
+
+def gemm_gflops(size: int = GEMM_SIZE, repeats: int = 10) -> float:
+    """
+    This process's fp32 matrix-multiply rate (best of a few ``size × size`` products).
+
+    :param size: matrix size
+    :param repeats: products timed
+    :return: GFLOP/s
+    """
+    import torch as th
+
+    a, b = th.randn(size, size), th.randn(size, size)
+    a @ b
+    best = min(_timed(lambda: a @ b) for _ in range(repeats))
+    return 2 * size**3 / best / 1e9
+
+
+def _timed(fn: Any) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def breakdown(model: Any, gradient_steps: int) -> dict[str, float]:
+    """
+    Share of a step's self CPU time per operator group (:data:`OP_GROUPS`), from ``torch.profiler``.
+
+    :param model: a model ready to train
+    :param gradient_steps: steps profiled
+    :return: group -> fraction of the profiled time
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        model.train(gradient_steps=gradient_steps, batch_size=BATCH_SIZE)
+    totals: dict[str, float] = {name: 0.0 for name, _ in OP_GROUPS}
+    totals["other"] = 0.0
+    for event in prof.key_averages():
+        group = next((name for name, keys in OP_GROUPS if any(k in event.key for k in keys)), "other")
+        totals[group] += event.self_cpu_time_total
+    total = sum(totals.values()) or 1.0
+    return {name: value / total for name, value in totals.items()}
+
+
+def worker_main() -> None:
+    """The worker loop: read one JSON command per line on stdin, answer on stdout after :data:`PROTOCOL`."""
+    import numpy as np
+    import torch as th
+    from stable_baselines3.common.logger import configure
+    from torch.utils.flop_counter import FlopCounterMode
+
+    import sb3_crar
+
+    models: dict[str, Any] = {}
+
+    def reply(payload: dict[str, Any]) -> None:
+        print(PROTOCOL + json.dumps(payload), flush=True)
+
+    for line in sys.stdin:
+        command = json.loads(line)
+        if command["cmd"] == "setup":
+            th.set_num_threads(command["threads"])
+            th.manual_seed(SEED)
+            np.random.seed(SEED)
+            flops: dict[str, float] = {}
+            skipped: dict[str, str] = {}
+            for raw in command["configs"]:
+                config = StepConfig(**raw)
+                try:
+                    model = build_model(config, command["buffer_fill"])
+                except TypeError as error:  # an option this tree does not have
+                    skipped[config.label] = str(error)
+                    continue
+                model.learn(command["buffer_fill"])
+                model.set_logger(configure(None, [""]))
+                with FlopCounterMode(display=False) as counter:
+                    model.train(gradient_steps=command["k"], batch_size=BATCH_SIZE)
+                flops[config.label] = counter.get_total_flops() / command["k"]
+                model.train(gradient_steps=command["warmup"], batch_size=BATCH_SIZE)
+                models[config.label] = model
+            reply({"flops": flops, "skipped": skipped, "sb3_crar": str(Path(sb3_crar.__file__).parent)})
+        elif command["cmd"] == "time":
+            seconds = {}
+            for label, model in models.items():
+                seconds[label] = _timed(partial(model.train, gradient_steps=command["k"], batch_size=BATCH_SIZE))
+            reply({"seconds": seconds, "gemm_gflops": gemm_gflops()})
+        elif command["cmd"] == "breakdown":
+            reply({"breakdown": {label: breakdown(models[label], command["k"]) for label in command["labels"]}})
+        elif command["cmd"] == "exit":
+            return
+
+
+# -- in the parent --------------------------------------------------------------------------------------------------
+class Worker:
+    """
+    A worker process timing the configurations with one source tree's ``sb3_crar``.
+
+    :param name: ``"new"`` or ``"baseline"``
+    :param tree: the source tree put first on the worker's ``sys.path`` (None: this checkout)
+    """
+
+    def __init__(self, name: str, tree: Path | None):
+        self.name = name
+        env = dict(os.environ)
+        if tree is not None:
+            env["PYTHONPATH"] = os.pathsep.join([str(tree), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        self.process = subprocess.Popen(
+            [sys.executable, str(Path(__file__).resolve()), "--worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=ROOT,
+        )
+
+    def ask(self, command: dict[str, Any]) -> dict[str, Any]:
+        """
+        Send a command and wait for its answer.
+
+        :param command: the JSON command
+        :return: the worker's answer
+        """
+        assert self.process.stdin is not None and self.process.stdout is not None
+        self.process.stdin.write(json.dumps(command) + "\n")
+        self.process.stdin.flush()
+        for line in self.process.stdout:
+            if line.startswith(PROTOCOL):
+                return json.loads(line.removeprefix(PROTOCOL))
+        raise RuntimeError(f"step worker {self.name!r} exited with code {self.process.wait()}")
+
+    def close(self) -> None:
+        """Ask the worker to exit."""
+        if self.process.poll() is None:
+            assert self.process.stdin is not None
+            self.process.stdin.write(json.dumps({"cmd": "exit"}) + "\n")
+            self.process.stdin.close()
+            self.process.wait(timeout=60)
+
+
+def checkout_baseline(commit: str) -> Path:
+    """
+    The files of ``commit`` (``git archive``), extracted once under ``benchmarks/.baseline/<commit>``.
+
+    :param commit: a commit of this repository
+    :return: the extracted tree
+    """
+    sha = subprocess.run(["git", "rev-parse", commit], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+    tree = BASELINE_DIR / sha[:12]
+    if not (tree / "sb3_crar" / "__init__.py").exists():
+        archive = subprocess.run(["git", "archive", sha, "sb3_crar"], cwd=ROOT, capture_output=True, check=True).stdout
+        tree.mkdir(parents=True, exist_ok=True)
+        with tarfile.open(fileobj=BytesIO(archive)) as tar:
+            tar.extractall(tree, filter="data")
+    return tree
+
+
+def bench_gradient_steps(
+    buffer_fill: int,
+    k: int,
+    warmup: int,
+    rounds: int,
+    separate_envs: tuple[str, ...],
+    threads: int = 1,
+    baseline: str | None = None,
+    breakdown_steps: int = 0,
+) -> dict[str, Any]:
+    """
+    Time ``train(gradient_steps=k)`` of every configuration, round-robin over configurations and trees.
+
+    :param buffer_fill: random transitions in each replay buffer
+    :param k: gradient steps per timed call
+    :param warmup: gradient steps before timing
+    :param rounds: timed calls per configuration and tree
+    :param separate_envs: environments with a ``loss_mode="separate"`` row
+    :param threads: torch threads of each worker
+    :param baseline: a commit to compare with (None: this checkout only)
+    :param breakdown_steps: if > 0, profile this many steps of every row of this checkout for the time breakdown
+    :return: the section of the results
+    """
+    configs = step_configs(separate_envs)
+    trees: dict[str, Path | None] = {"new": None}
+    commit = None
+    if baseline is not None:
+        trees["baseline"] = checkout_baseline(baseline)
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", baseline], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    workers = {name: Worker(name, tree) for name, tree in trees.items()}
+    try:
+        setup = {
+            "cmd": "setup",
+            "configs": [asdict(c) for c in configs],
+            "buffer_fill": buffer_fill,
+            "k": k,
+            "warmup": warmup,
+            "threads": threads,
+        }
+        ready = {name: worker.ask(setup) for name, worker in workers.items()}
+        samples: dict[str, dict[str, list[float]]] = {name: {label: [] for label in ready[name]["flops"]} for name in workers}
+        gemm: dict[str, list[float]] = {name: [] for name in workers}
+        for _ in range(rounds):
+            for name, worker in workers.items():
+                answer = worker.ask({"cmd": "time", "k": k})
+                for label, seconds in answer["seconds"].items():
+                    samples[name][label].append(1000.0 * seconds / k)
+                gemm[name].append(answer["gemm_gflops"])
+        shares = {}
+        if breakdown_steps > 0:
+            crar_rows = [c.label for c in configs if c.label in ready["new"]["flops"]]
+            shares = workers["new"].ask({"cmd": "breakdown", "k": breakdown_steps, "labels": crar_rows})["breakdown"]
+    finally:
+        for worker in workers.values():
+            worker.close()
+
+    gemm_rate = {name: statistics.median(values) for name, values in gemm.items()}
+    medians = {name: {label: statistics.median(v) for label, v in rows.items()} for name, rows in samples.items()}
+    rows = []
+    for config in configs:
+        label = config.label
+        if label not in medians["new"]:
+            continue
+        ms = medians["new"][label]
+        gflop = ready["new"]["flops"][label] / 1e9
+        achieved = gflop / (ms / 1000.0)
+        base_ms = medians.get("baseline", {}).get(label)
+        dqn = config.baseline_row
+        rows.append(
+            {
+                "label": label,
+                "env": config.env_id,
+                "algo": config.algo,
+                "latent": config.latent,
+                "loss_mode": config.loss_mode,
+                "options": config.options,
+                "ms_per_step": ms,
+                "min_ms_per_step": min(samples["new"][label]),
+                "steps_per_s": 1000.0 / ms,
+                "ratio_to_dqn": None if dqn is None else ms / medians["new"][dqn],
+                "gflop_per_step": gflop,
+                "flop_ratio_to_dqn": None if dqn is None else ready["new"]["flops"][label] / ready["new"]["flops"][dqn],
+                "achieved_gflops": achieved,
+                "efficiency": achieved / gemm_rate["new"],
+                "baseline_ms_per_step": base_ms,
+                "speedup_vs_baseline": None if base_ms is None else base_ms / ms,
+                "baseline_efficiency": (
+                    None
+                    if base_ms is None
+                    else ready["baseline"]["flops"][label] / 1e9 / (base_ms / 1000.0) / gemm_rate["baseline"]
+                ),
+                "samples_ms_per_step": samples["new"][label],
+                "baseline_samples_ms_per_step": samples.get("baseline", {}).get(label),
+                "time_breakdown": shares.get(label),
+            }
+        )
+    return {
+        "batch_size": BATCH_SIZE,
+        "gradient_steps_per_call": k,
+        "rounds": rounds,
+        "separate_envs": list(separate_envs),
+        "buffer_fill": buffer_fill,
+        "baseline_commit": commit,
+        "baseline_skipped": ready["baseline"]["skipped"] if "baseline" in ready else {},
+        "gemm_gflops": gemm_rate,
+        "gemm_size": GEMM_SIZE,
+        "breakdown_steps": breakdown_steps,
+        "rows": rows,
+    }
+
+
+def _fmt(value: float | None, spec: str = ".2f") -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def markdown_table(section: dict[str, Any]) -> list[str]:
+    """
+    The gradient-step section of the report.
+
+    :param section: what :func:`bench_gradient_steps` returned
+    :return: Markdown lines
+    """
+    commit = section["baseline_commit"]
+    lines = [
+        f"Median over {section['rounds']} round-robin rounds of `train(gradient_steps={section['gradient_steps_per_call']})`,"
+        f" per gradient step, batch {section['batch_size']}; buffers filled with {section['buffer_fill']} random "
+        "transitions. Each source tree runs in a worker process of its own (`benchmarks/step.py`), the trees "
+        "interleaved round by round"
+        + (f"; **baseline**: commit `{commit}` (its `sb3_crar/`, from `git archive`)." if commit else ".")
+        + " Ratio to DQN: ratio of medians to SB3's DQN with the same encoder module (`CRARCnnEncoder`) and Q head, "
+        "in the same worker (for the structured abstract state, whose heads differ, to the vector DQN). GFLOP: "
+        "matrix products and convolutions of a step, forward and backward (`torch.utils.flop_counter`). Efficiency: "
+        "achieved GFLOP/s ÷ the same worker's 1-thread fp32 GEMM rate "
+        f"({GEMM_SIZE}×{GEMM_SIZE} matmul: "
+        + ", ".join(f"{name} {rate:.0f} GFLOP/s" for name, rate in section["gemm_gflops"].items())
+        + ").",
+        "",
+        "| env | algo | abstract state | loss mode | option | ms / step | baseline ms / step | speed-up | ratio to DQN "
+        "| GFLOP / step | FLOP ratio | GFLOP/s | efficiency | baseline efficiency |",
+        "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in section["rows"]:
+        option = ", ".join(f"`{k}={v}`" for k, v in r["options"].items()) or "-"
+        speedup = "-" if r["speedup_vs_baseline"] is None else f"{r['speedup_vs_baseline']:.2f}×"
+        base_eff = "-" if r["baseline_efficiency"] is None else f"{100 * r['baseline_efficiency']:.0f} %"
+        lines.append(
+            f"| {r['env']} | {r['algo']} | {r['latent']} | {r['loss_mode']} | {option} | {r['ms_per_step']:.1f} | "
+            f"{_fmt(r['baseline_ms_per_step'], '.1f')} | {speedup} | {_fmt(r['ratio_to_dqn'])} | {r['gflop_per_step']:.3f} | "
+            f"{_fmt(r['flop_ratio_to_dqn'])} | {r['achieved_gflops']:.1f} | {100 * r['efficiency']:.0f} % | {base_eff} |"
+        )
+    shares = [r for r in section["rows"] if r["time_breakdown"] and r["algo"] == "CRAR" and r["loss_mode"] == "sum"]
+    if shares:
+        groups = list(shares[0]["time_breakdown"])
+        lines += [
+            "",
+            f"Where a step's time goes (share of self CPU time, `torch.profiler`, {section['breakdown_steps']} steps "
+            "of each row of this checkout):",
+            "",
+            "| row | " + " | ".join(groups) + " |",
+            "|---|" + "---:|" * len(groups),
+        ]
+        for r in shares:
+            lines.append(f"| {r['label']} | " + " | ".join(f"{100 * r['time_breakdown'][g]:.0f} %" for g in groups) + " |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    """
+    Run the gradient-step benchmark alone and print its table (``--worker``: be a worker).
+
+    :param argv: command-line arguments
+    """
+    parser = argparse.ArgumentParser(description="CRAR gradient-step benchmark (see the module docstring)")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--baseline", help="a commit to compare with, e.g. ed6c3d9")
+    parser.add_argument("--quick", action="store_true", help="a few rounds of single steps")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per worker (default 1)")
+    parser.add_argument("--output", type=Path, help="also write the section as JSON here")
+    args = parser.parse_args(argv)
+    if args.worker:
+        worker_main()
+        return
+    sizes = (
+        dict(buffer_fill=300, k=1, warmup=1, rounds=3) if args.quick else dict(buffer_fill=1000, k=10, warmup=20, rounds=10)
+    )
+    section = bench_gradient_steps(
+        **sizes, separate_envs=(), threads=args.threads, baseline=args.baseline, breakdown_steps=0 if args.quick else 10
+    )
+    section["command"] = shlex.join(["python", "benchmarks/step.py", *(sys.argv[1:] if argv is None else argv)])
+    print("\n".join(markdown_table(section)))
+    if args.output:
+        args.output.write_text(json.dumps(section, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
