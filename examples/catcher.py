@@ -18,6 +18,7 @@ import csv
 import json
 import platform
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -119,6 +120,9 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=50_000, help="environment steps (= gradient steps)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--loss-mode", choices=["sum", "separate"], default="sum")
+    parser.add_argument(
+        "--stop-gradient-next", action="store_true", help="e(s') without gradient in L_tau and L'_d1 (beyond the paper)"
+    )
     parser.add_argument("--eval-freq", type=int, default=5000, help="steps between catch-rate evaluations")
     parser.add_argument("--eval-episodes", type=int, default=200, help="episodes of the final evaluation")
     parser.add_argument("--quick", action="store_true", help="a minutes-long run (3000 steps)")
@@ -147,6 +151,7 @@ def main() -> None:
         exploration_initial_eps=1.0,  # the paper's random behaviour policy
         exploration_final_eps=1.0,
         loss_mode=args.loss_mode,
+        stop_gradient_next=args.stop_gradient_next,
         planning_depth=0,
         policy_kwargs=dict(latent_dim=3),
         seed=args.seed,
@@ -189,6 +194,8 @@ def main() -> None:
         "timesteps": args.timesteps,
         "gradient_steps": model._n_updates,
         "loss_mode": args.loss_mode,
+        "stop_gradient_next": args.stop_gradient_next,
+        "argv": [Path(sys.executable).name, *sys.argv],
         "eval_episodes": args.eval_episodes,
         **final,
         "history": [{"timestep": t, "catch_rate_d0": a, "catch_rate_d1": b} for t, a, b in history],

@@ -21,6 +21,7 @@ Results in ``results/simple_maze[_quick]/``.
 import argparse
 import json
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -105,6 +106,9 @@ def main() -> None:
     parser.add_argument("--transitions", type=int, default=5000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument(
+        "--stop-gradient-next", action="store_true", help="e(s') without gradient in L_tau and L'_d1 (beyond the paper)"
+    )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--quick", action="store_true", help="3000 gradient steps per variant")
     parser.add_argument("--output-dir", default=None)
@@ -119,7 +123,9 @@ def main() -> None:
     results: dict = {
         "command": "python examples/simple_maze.py"
         + (" --quick" if args.quick else f" --gradient-steps {args.gradient_steps}"),
+        "argv": [Path(sys.executable).name, *sys.argv],
         "seed": args.seed,
+        "stop_gradient_next": args.stop_gradient_next,
         "transitions": args.transitions,
         "gradient_steps": args.gradient_steps,
         "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
@@ -128,7 +134,7 @@ def main() -> None:
     dataset = out / "dataset.pkl"
     for name in args.variants:
         extra = VARIANTS[name]
-        model = make_model(args.seed, args.transitions, **extra)
+        model = make_model(args.seed, args.transitions, stop_gradient_next=args.stop_gradient_next, **extra)
         env = model.get_env()
         if dataset.exists():
             model.load_replay_buffer(dataset)
