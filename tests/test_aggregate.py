@@ -1,0 +1,162 @@
+"""examples/aggregate.py: statistics over seeds of synthetic per-seed run files (small bootstraps, so it stays fast)."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = importlib.util.spec_from_file_location("aggregate", ROOT / "examples" / "aggregate.py")
+assert SPEC is not None and SPEC.loader is not None
+aggregate = importlib.util.module_from_spec(SPEC)
+SPEC.loader.exec_module(aggregate)
+
+CRAR_POLICIES = ("crar_D0", "crar_D1", "crar_D3", "crar_D6", "model_based_D3")
+#: Mean level of each synthetic policy: crar_D1 is crar_D0 exactly (an identical pair), crar_D3 is far above ddqn.
+LEVEL = {"crar_D0": -3.0, "crar_D1": -3.0, "crar_D3": 0.0, "crar_D6": -1.0, "model_based_D3": -3.5, "ddqn": -4.0}
+EPOCHS = 12
+REPS = 50
+
+
+def _run_file(kind: str, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    noise = {name: 0.05 * rng.standard_normal(EPOCHS + 2) for name in LEVEL}
+    noise["crar_D1"] = noise["crar_D0"]  # identical to crar_D0, seed by seed
+    policies = CRAR_POLICIES if kind == "crar" else ("ddqn",)
+    history = [
+        {"gradient_steps": 100 * (epoch + 1), **{p: LEVEL[p] + 0.1 * epoch / EPOCHS + noise[p][epoch] for p in policies}}
+        for epoch in range(EPOCHS)
+    ]
+    final = {p: LEVEL[p] + noise[p][EPOCHS] for p in policies}
+    rate = {p: 0.5 + LEVEL[p] / 10 + noise[p][EPOCHS + 1] / 10 for p in policies}
+    if kind == "crar":
+        held_out = {f"good_action_rate_{p[5:] if p.startswith('crar_') else p}": rate[p] for p in policies}
+    else:
+        held_out = {"good_action_rate_D0": rate["ddqn"]}
+    return {
+        "experiment": "key_maze",
+        "kind": kind,
+        "seed": seed,
+        "meta": {"argv": ["examples/key_maze.py", "--seed", str(seed)], "commit": "abc1234", "machine": {}, "started": "now"},
+        "settings": {"gradient_steps": 100 * EPOCHS, "eval_freq": 100, "agent": kind},
+        "history": history,
+        "final": final,
+        "diagnostics": {"held_out_mazes": {**held_out, "random_good_rate": 0.29}, "training_mazes": {}},
+    }
+
+
+def _write_runs(folder: Path, seeds=range(5), missing: tuple[str, int] | None = None) -> Path:
+    runs = folder / "runs"
+    runs.mkdir(parents=True)
+    for kind in ("crar", "ddqn"):
+        for seed in seeds:
+            if (kind, seed) != missing:
+                (runs / f"{kind}_seed{seed}.json").write_text(json.dumps(_run_file(kind, seed)))
+    return folder
+
+
+def _comparison(result: dict, policy: str, baseline: str, measure: str) -> dict:
+    (row,) = [r for r in result["comparisons"] if (r["policy"], r["baseline"], r["measure"]) == (policy, baseline, measure)]
+    return row
+
+
+def test_policies_and_good_action_keys():
+    assert aggregate.good_action_key("ddqn", "ddqn") == "good_action_rate_D0"
+    assert aggregate.good_action_key("crar_D3", "crar") == "good_action_rate_D3"
+    assert aggregate.good_action_key("model_based_D3", "crar") == "good_action_rate_model_based_D3"
+    kinds = {p: "crar" for p in CRAR_POLICIES} | {"ddqn": "ddqn"}
+    pairs = aggregate.claim_pairs(kinds)
+    assert len(pairs) == 9
+    assert {p for p, _ in pairs} == {"crar_D1", "crar_D3", "crar_D6"}
+    assert {b for _, b in pairs} == {"crar_D0", "ddqn", "model_based_D3"}
+    assert aggregate.running_mean([1.0, 2.0, 3.0], window=2) == [1.0, 1.5, 2.5]
+
+
+def test_aggregate_five_seeds(tmp_path):
+    folder = _write_runs(tmp_path / "key_maze")
+    runs = aggregate.load_runs(folder)
+    assert [(r["kind"], r["seed"]) for r in runs] == [("crar", s) for s in range(5)] + [("ddqn", s) for s in range(5)]
+    result = aggregate.aggregate(folder, reps=REPS)
+    assert list(result["policies"]) == [*CRAR_POLICIES, "ddqn"]
+    for policy, row in result["policies"].items():
+        assert row["seeds"] == [0, 1, 2, 3, 4]
+        for measure in aggregate.MEASURES:
+            estimate = row[measure]
+            assert estimate["n"] == 5
+            for key in ("mean", "iqm"):
+                low, high = estimate[f"{key}_ci"]
+                assert low <= estimate[key] <= high, (policy, measure, key)
+    # the paper score of a seed is the mean of its last 10 epoch scores
+    crar0 = _run_file("crar", 0)
+    expected = np.mean([row["crar_D3"] for row in crar0["history"][-10:]])
+    assert result["policies"]["crar_D3"]["paper_score"]["values"][0] == pytest.approx(expected)
+    ddqn_rate = _run_file("ddqn", 0)["diagnostics"]["held_out_mazes"]["good_action_rate_D0"]
+    assert result["policies"]["ddqn"]["good_action_rate"]["values"][0] == pytest.approx(ddqn_rate)
+    model_based_rate = crar0["diagnostics"]["held_out_mazes"]["good_action_rate_model_based_D3"]
+    assert result["policies"]["model_based_D3"]["good_action_rate"]["values"][0] == pytest.approx(model_based_rate)
+    for measure in aggregate.MEASURES:
+        separated = _comparison(result, "crar_D3", "ddqn", measure)
+        assert separated["separate"] and separated["higher"] == "crar_D3"
+        assert separated["probability_of_improvement"] == pytest.approx(1.0)
+        assert "intervals separate (crar_D3 higher)" in separated["sentence"]
+        identical = _comparison(result, "crar_D1", "crar_D0", measure)
+        assert not identical["separate"] and identical["higher"] is None
+        assert identical["probability_of_improvement"] == pytest.approx(0.5)
+        assert "intervals overlap" in identical["sentence"]
+    curve = result["curves"]["crar_D3"]
+    assert curve["n"] == 5 and curve["gradient_steps"] == [100 * (e + 1) for e in range(EPOCHS)]
+    assert all(lo <= m <= hi for lo, m, hi in zip(curve["ci_low"], curve["iqm"], curve["ci_high"], strict=True))
+    assert result["runs"][0]["commit"] == "abc1234" and result["runs"][0]["argv"][0] == "examples/key_maze.py"
+    assert result["settings"] == {"eval_freq": 100, "gradient_steps": 100 * EPOCHS}
+    assert set(result["settings_differing"]) == {"agent"}
+    # reproducible: a fixed bootstrap seed gives the same numbers
+    again = aggregate.aggregate(folder, reps=REPS)
+    assert again["policies"] == result["policies"] and again["comparisons"] == result["comparisons"]
+
+
+def test_cli_with_a_missing_seed(tmp_path):
+    folder = _write_runs(tmp_path / "key_maze", missing=("ddqn", 3))
+    (folder / "runs" / "crar_seed7.json").write_text("{ partial")  # a run being written: skipped
+    completed = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "aggregate.py"), str(folder), "--reps", str(REPS)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    assert "| policy | seeds |" in completed.stdout and "crar_seed7.json" in completed.stderr
+    summary = json.loads((folder / "summary.json").read_text())
+    ddqn = summary["policies"]["ddqn"]
+    assert ddqn["seeds"] == [0, 1, 2, 4] and ddqn["final_score"]["n"] == 4
+    assert summary["policies"]["crar_D3"]["final_score"]["n"] == 5
+    separated = _comparison(summary, "crar_D3", "ddqn", "final_score")
+    assert separated["n"] == [5, 4] and separated["separate"]
+    assert not _comparison(summary, "crar_D1", "crar_D0", "final_score")["separate"]
+    markdown = (folder / "summary.md").read_text()
+    assert "| ddqn | 4 (0, 1, 2, 4) |" in markdown and "crar_D3 vs ddqn (final score, 5 vs 4 seeds)" in markdown
+    assert (folder / "scores.png").stat().st_size > 0
+
+
+def test_fast_probability_of_improvement_matches_rliable():
+    from rliable import metrics
+
+    rng = np.random.default_rng(0)
+    for n_x, n_y in ((5, 5), (5, 4), (1, 3), (7, 2)):
+        x, y = rng.integers(0, 4, (n_x, 2)).astype(float), rng.integers(0, 4, (n_y, 2)).astype(float)  # with ties
+        assert aggregate.fast_probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
+    x = rng.standard_normal((5, 1))
+    assert aggregate.fast_probability_of_improvement(x, x.copy()) == pytest.approx(0.5)
+
+
+def test_a_single_seed_never_separates(tmp_path):
+    result = aggregate.aggregate(_write_runs(tmp_path / "key_maze", seeds=[0]), reps=REPS)
+    assert result["policies"]["crar_D3"]["final_score"]["n"] == 1
+    row = _comparison(result, "crar_D3", "ddqn", "final_score")
+    assert not row["separate"] and "not testable" in row["sentence"]
