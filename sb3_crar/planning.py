@@ -34,6 +34,22 @@ class AbstractModel(Protocol):
     def discount(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor: ...
 
 
+def model_step(model: AbstractModel, x: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """
+    ρ(x, a), g(x, a) and x + τ(x, a): one call of the model's ``model_step`` when it has one (the CRAR policy builds
+    the action-conditioned input once for the three heads), else its three functions.
+
+    :param model: the model
+    :param x: abstract states
+    :param actions: one action per abstract state
+    :return: rewards, discounts and next abstract states
+    """
+    fused = getattr(model, "model_step", None)
+    if fused is not None:
+        return fused(x, actions)
+    return model.reward(x, actions), model.discount(x, actions), model.next_state(x, actions)
+
+
 def resolve_branching(branching: int | list[int] | tuple[int, ...] | None, depth: int, n_actions: int) -> list[int]:
     """
     Turn the user's branching setting into the number of actions expanded at each tree level ``0 .. depth - 1``.
@@ -186,10 +202,9 @@ def plan(
         if level == 0:
             root_actions = selected
         parents = nodes.repeat_interleave(b, dim=0)
-        flat_actions = selected.reshape(-1)
-        rewards.append(model.reward(parents, flat_actions).view(-1, b))
-        discounts.append(model.discount(parents, flat_actions).view(-1, b))
-        nodes = model.next_state(parents, flat_actions)
+        reward, discount, nodes = model_step(model, parents, selected.reshape(-1))
+        rewards.append(reward.view(-1, b))
+        discounts.append(discount.view(-1, b))
         q = q_values(nodes)
     leaf_values.append(q.max(dim=1).values)
 

@@ -41,6 +41,24 @@ DEFAULT_NET_ARCH: dict[str, list[int]] = {
 }
 
 
+class MLP(nn.Sequential):
+    """
+    Dense layers: an ``nn.Sequential`` of ``Linear`` and activation modules (so its parameters keep the usual names),
+    whose forward calls ``F.linear`` and ``th.tanh`` directly instead of calling each module. The same function with
+    less Python overhead per layer: these heads are small, and the planner calls them on a few nodes at a time.
+    """
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        for module in self:
+            if isinstance(module, nn.Linear):
+                x = F.linear(x, module.weight, module.bias)
+            elif isinstance(module, nn.Tanh):
+                x = th.tanh(x)
+            else:
+                x = module(x)
+        return x
+
+
 def create_mlp(input_dim: int, hidden: list[int], output_dim: int, activation_fn: type[nn.Module] = nn.Tanh) -> nn.Sequential:
     """
     Dense layers with ``activation_fn`` after each hidden layer and a linear output layer.
@@ -57,7 +75,7 @@ def create_mlp(input_dim: int, hidden: list[int], output_dim: int, activation_fn
         layers += [nn.Linear(last, size), activation_fn()]
         last = size
     layers.append(nn.Linear(last, output_dim))
-    return nn.Sequential(*layers)
+    return MLP(*layers)
 
 
 #: Activations that are non-decreasing, so that a max-pooling commutes with them.
@@ -228,11 +246,21 @@ class ActionConditionedHead(nn.Module):
         self.n_actions = n_actions
         self.body = body
 
-    def forward(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def condition(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        The body's input: ``x`` and the one-hot actions, concatenated along the features (or channels).
+
+        :param x: abstract states, shape ``(batch, *latent_shape)``
+        :param actions: the actions, shape ``(batch,)``
+        :return: the input of :attr:`body`
+        """
         one_hot = F.one_hot(actions.long().flatten(), self.n_actions).to(x.dtype)
         if len(self.latent_shape) == 3:
             one_hot = one_hot[:, :, None, None].expand(-1, -1, *self.latent_shape[1:])
-        return self.body(th.cat([x, one_hot], dim=1))
+        return th.cat([x, one_hot], dim=1)
+
+    def forward(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return self.body(self.condition(x, actions))
 
 
 def make_transition_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[int]) -> ActionConditionedHead:
@@ -514,6 +542,20 @@ class CRARPolicy(BasePolicy):
         """g(x, a): the predicted discount (0 at a terminal transition), shape ``(batch,)``."""
         return self.discount_net(x, actions).squeeze(-1)
 
+    def model_step(self, x: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        ρ(x, a), g(x, a) and x' = x + τ(x, a) together, the action-conditioned input built once for the three heads
+        (what the planner needs at every tree level).
+
+        :param x: abstract states, shape ``(batch, *latent_shape)``
+        :param actions: the actions, shape ``(batch,)``
+        :return: the rewards ``(batch,)``, the discounts ``(batch,)`` and the next abstract states
+        """
+        conditioned = self.transition_net.condition(x, actions)
+        reward = self.reward_net.body(conditioned).squeeze(-1)
+        discount = self.discount_net.body(conditioned).squeeze(-1)
+        return reward, discount, x + self.transition_net.body(conditioned)
+
     def q_values(self, x: th.Tensor) -> th.Tensor:
         """Q(x, ·; θQ), shape ``(batch, n_actions)``."""
         return self.q_net(x)
@@ -555,6 +597,8 @@ class CRARPolicy(BasePolicy):
 
         :param mode: if true, set to training mode, else set to evaluation mode
         """
+        if self.training == mode and all(module.training == mode for module in self._online_modules()):
+            return  # already there (SB3's predict() sets evaluation mode on every call)
         for module in self._online_modules():
             module.train(mode)
         self.training = mode

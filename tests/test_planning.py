@@ -183,3 +183,18 @@ def test_check_planning_tree():
         check_planning_tree(None, 1, 4, 0)
     with pytest.raises(ValueError, match="planning_branching"):
         check_planning_tree(5, 2, 4, 100)  # the settings themselves are still checked
+
+
+@pytest.mark.parametrize("policy_kwargs", [dict(latent_dim=3), dict(latent_channels=3)])
+def test_fused_model_step_equals_the_three_heads(policy_kwargs):
+    from sb3_crar import CRAR
+
+    policy = CRAR("CnnPolicy", "CRAR/KeyMaze-v0", buffer_size=10, seed=0, policy_kwargs=policy_kwargs).policy
+    obs = th.randint(0, 256, (5, 1, 48, 48), dtype=th.uint8)
+    actions = th.tensor([0, 1, 2, 3, 1])
+    with th.no_grad():
+        x = policy.encode(obs)
+        reward, discount, x_next = policy.model_step(x, actions)
+        th.testing.assert_close(reward, policy.reward(x, actions))
+        th.testing.assert_close(discount, policy.discount(x, actions))
+        th.testing.assert_close(x_next, policy.next_state(x, actions))
