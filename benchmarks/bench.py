@@ -3,18 +3,22 @@ Side-by-side performance benchmark of sb3-crar, in one process.
 
 Measures, against Stable-Baselines3 baselines where one exists:
 
-1. **Gradient step time**: ``CRAR.train()`` per gradient step (``loss_mode="sum"`` and ``"separate"``) against
-   ``DQN.train()`` with the same encoder (``CRARCnnEncoder``) and the same Q head (dense 20, 50, 20, tanh), batch 32,
-   RMSprop, on Catcher (36x36, 3-D abstract state) and KeyMaze (48x48, 3-D abstract state, plus CRAR's structured
-   3x8x8 abstract state as an extra row). Configurations are timed round-robin so that a change of machine load hits
-   them alike; the median over rounds is reported, with the FLOPs of one step (``torch.utils.flop_counter``), a
-   count that machine load does not disturb.
+1. **Gradient step time** (``benchmarks/step.py``): ``CRAR.train()`` per gradient step (``loss_mode="sum"``, its
+   ``stop_gradient_next`` variant, and ``"separate"``) against ``DQN.train()`` with the same encoder module
+   (``CRARCnnEncoder``) and the same Q head (dense 20, 50, 20, tanh), batch 32, RMSprop, on Catcher (36x36, 3-D
+   abstract state) and KeyMaze (48x48, 3-D abstract state, plus CRAR's structured 3x8x8 abstract state), with
+   ``--baseline COMMIT`` against that commit's ``sb3_crar`` too. Each source tree is timed in a worker process of its
+   own, the configurations and trees round-robin so that a change of machine load hits them alike; the median over
+   rounds is reported, with the FLOPs of one step (``torch.utils.flop_counter``, a count that machine load does not
+   disturb) and the efficiency: achieved GFLOP/s over the same worker's 1-thread GEMM rate. Also the cost of the
+   non-finite guard.
 2. **Planning latency per action**: the batched planner (``policy.encode`` then ``sb3_crar.planning.plan``) at depth
    D = 0, 1, 3, 6 with the default branching (all actions at the root, 2 below) for 1 and 16 observations at once,
    against a plain recursive planner written here (the reference scheme: node by node, one head call per node and
    action, each Q̂^d recomputed from the root).
 3. **Throughput**: environment steps per second of each environment (random actions) and whole-run ``learn()``
-   throughput on Catcher with ``train_freq=1`` (CRAR, and DQN for comparison).
+   throughput on Catcher with ``train_freq=1`` (CRAR, and DQN for comparison), with the share of its time spent outside
+   the gradient steps (acting, planning, buffer, logging).
 4. **Replay buffer memory** for 2·10^5 key-maze transitions: logical size (``nbytes``) and resident size after
    filling it, with and without ``optimize_memory_usage``; and whether CRAR accepts ``optimize_memory_usage=True``.
 
@@ -26,7 +30,7 @@ Usage::
     python benchmarks/bench.py                 # full run (minutes; run it on a quiet machine)
     python benchmarks/bench.py --quick         # CI-sized run, under a minute
     python benchmarks/bench.py --threads 4 --output-dir /tmp/bench
-    python benchmarks/bench.py --quick --profile   # also print torch.profiler tables of CRAR vs DQN train()
+    python benchmarks/bench.py --baseline ed6c3d9 --profile   # old and new trees side by side, and the time breakdown
 """
 
 import argparse
@@ -50,15 +54,15 @@ import numpy as np
 import stable_baselines3
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from step import StepConfig, bench_gradient_steps, build_model, markdown_table  # benchmarks/ is on sys.path
 from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_crar import CRAR
 from sb3_crar.planning import plan, resolve_branching
-from sb3_crar.policies import CRARCnnEncoder, CRARPolicy
+from sb3_crar.policies import CRARPolicy
 
 SEED = 0
 BATCH_SIZE = 32
@@ -71,8 +75,12 @@ T = TypeVar("T")
 
 #: The README's targets, by key. Checked (not asserted) at the end of the report, see :func:`evaluate_targets`.
 TARGETS = {
-    "step_ratio": "CRAR gradient step <= 1.5x DQN's (ratio of medians)",
-    "planning_d3": "planning D=3 <= 3x D=0 per action, single observation",
+    "speedup": "CRAR gradient step >= 2.5x faster than the baseline commit's (ratio of medians)",
+    "efficiency": "CRAR gradient step >= 40 % of the same process's 1-thread GEMM rate (key maze)",
+    "step_ratio": "CRAR gradient step <= 1.5x DQN's, reference semantics (ratio of medians)",
+    "planning_d3": "planning D=3 <= 2x D=0 per action, single observation, vector abstract state",
+    "learn_overhead": "learn() on Catcher, train_freq 1, D=1: time outside the gradient steps <= 10 %",
+    "guard_cost": "non-finite guard < 3 % of a gradient step",
     "batched_speedup_d6": "batched planner >= 10x faster than recursive at D=6, single observation",
     "buffer_gib": "replay buffer for 2x10^5 key-maze transitions < 1 GiB",
 }
@@ -271,210 +279,46 @@ def silence(model: OffPolicyAlgorithm) -> None:
     model.set_logger(configure(None, [""]))
 
 
-# -- 1. gradient step time ----------------------------------------------------------------------------------------------
-@dataclass
-class StepConfig:
+# -- 1. gradient step time: benchmarks/step.py ---------------------------------------------------------------------------
+def bench_steps(budget: Budget, baseline: str | None, threads: int, breakdown: bool) -> dict[str, Any]:
     """
-    One row of the gradient-step table.
-
-    :param env_id: environment
-    :param algo: ``"DQN"`` or ``"CRAR"``
-    :param latent: description of the abstract state
-    :param loss_mode: CRAR's loss mode (``"-"`` for DQN)
-    :param build: builds the (unfilled) model
-    :param baseline: label of the DQN row this row is compared to (None for DQN rows)
-    """
-
-    env_id: str
-    algo: str
-    latent: str
-    loss_mode: str
-    build: Callable[[], OffPolicyAlgorithm]
-    baseline: str | None
-
-    @property
-    def label(self) -> str:
-        """A unique name of the row."""
-        return f"{self.algo} {self.env_id.removeprefix('CRAR/')} {self.latent} {self.loss_mode}"
-
-
-def make_dqn(env_id: str, learning_starts: int, buffer_size: int) -> DQN:
-    """
-    SB3's DQN with CRAR's encoder as features extractor and CRAR's Q head (dense 20, 50, 20, tanh).
-
-    :param env_id: environment
-    :param learning_starts: random transitions collected before training
-    :param buffer_size: replay buffer size
-    :return: the model (buffer not filled yet)
-    """
-    policy_kwargs = dict(
-        features_extractor_class=CRARCnnEncoder,
-        features_extractor_kwargs=dict(latent_dim=3),
-        net_arch=[20, 50, 20],
-        activation_fn=th.nn.Tanh,
-        normalize_images=True,
-        optimizer_class=th.optim.RMSprop,
-        optimizer_kwargs=dict(alpha=0.9, eps=1e-4),
-    )
-    return DQN(
-        "CnnPolicy",
-        env_id,
-        learning_rate=5e-4,
-        buffer_size=buffer_size,
-        learning_starts=learning_starts,
-        batch_size=BATCH_SIZE,
-        gamma=0.9,
-        train_freq=1,
-        gradient_steps=1,
-        target_update_interval=1000,
-        max_grad_norm=1.0,
-        policy_kwargs=policy_kwargs,
-        seed=SEED,
-        device="cpu",
-    )
-
-
-def make_crar(env_id: str, learning_starts: int, buffer_size: int, loss_mode: str = "sum", **policy_kwargs: Any) -> CRAR:
-    """
-    CRAR with the paper's settings (batch 32, RMSprop, target refresh every 1000 gradient steps).
-
-    :param env_id: environment
-    :param learning_starts: random transitions collected before training
-    :param buffer_size: replay buffer size
-    :param loss_mode: ``"sum"`` or ``"separate"``
-    :param policy_kwargs: ``latent_dim`` or ``latent_channels``
-    :return: the model (buffer not filled yet)
-    """
-    return CRAR(
-        "CnnPolicy",
-        env_id,
-        buffer_size=buffer_size,
-        learning_starts=learning_starts,
-        batch_size=BATCH_SIZE,
-        target_update_interval=1000,
-        loss_mode=loss_mode,
-        policy_kwargs=policy_kwargs,
-        seed=SEED,
-        device="cpu",
-    )
-
-
-def step_configs(budget: Budget) -> list[StepConfig]:
-    """
-    The rows of the gradient-step table.
+    The gradient-step section (:func:`step.bench_gradient_steps`): each source tree in a worker process of its own.
 
     :param budget: sizes of the run
-    :return: the configurations, DQN first for each environment
-    """
-    configs: list[StepConfig] = []
-    for env_id in ["CRAR/Catcher-v0", "CRAR/KeyMaze-v0"]:
-        fill = budget.buffer_fill
-        dqn = StepConfig(env_id, "DQN", "vector 3", "-", partial(make_dqn, env_id, fill, fill), None)
-        configs.append(dqn)
-        latents: list[tuple[str, dict[str, Any]]] = [("vector 3", dict(latent_dim=3))]
-        if env_id == "CRAR/KeyMaze-v0":
-            latents.append(("structured 3x8x8", dict(latent_channels=3)))
-        for latent, kwargs in latents:
-            for mode in ["sum", "separate"] if env_id in budget.separate_envs else ["sum"]:
-                configs.append(
-                    StepConfig(
-                        env_id,
-                        "CRAR",
-                        latent,
-                        mode,
-                        partial(make_crar, env_id, fill, fill, mode, **kwargs),
-                        dqn.label,
-                    )
-                )
-    return configs
-
-
-def prepare_for_train(model: OffPolicyAlgorithm, budget: Budget) -> float:
-    """
-    Fill the buffer with ``budget.buffer_fill`` random transitions (``learn(learning_starts)`` trains nothing),
-    set a silent logger and warm up: one ``train(gradient_steps=budget.step_k)`` call under a FLOP counter, then
-    plain gradient steps up to ``budget.step_warmup``.
-
-    :param model: the model, with ``learning_starts == budget.buffer_fill``
-    :param budget: sizes of the run
-    :return: the FLOPs per gradient step, in a call of ``budget.step_k`` steps (per-call work amortised alike)
-    """
-    model.learn(budget.buffer_fill)
-    silence(model)
-    flops, _ = count_flops(partial(model.train, gradient_steps=budget.step_k, batch_size=BATCH_SIZE))
-    if budget.step_warmup > budget.step_k:
-        model.train(gradient_steps=budget.step_warmup - budget.step_k, batch_size=BATCH_SIZE)
-    return flops / budget.step_k
-
-
-def bench_gradient_steps(budget: Budget) -> dict[str, Any]:
-    """
-    Time ``train(gradient_steps=k)`` of every configuration, round-robin, and compare each CRAR row to its DQN row.
-
-    :param budget: sizes of the run
+    :param baseline: a commit to compare with (None: this checkout only)
+    :param threads: torch threads of each worker
+    :param breakdown: also profile where a step's time goes
     :return: the section of the results
     """
-    configs = step_configs(budget)
-    models = [config.build() for config in configs]
-    flops = {config.label: prepare_for_train(model, budget) for config, model in zip(configs, models, strict=True)}
-    samples: dict[str, list[float]] = {config.label: [] for config in configs}
-    for _ in range(budget.step_rounds):
-        for config, model in zip(configs, models, strict=True):
-            samples[config.label] += repeat(partial(model.train, gradient_steps=budget.step_k, batch_size=BATCH_SIZE), 1)
-    medians = {label: median_ms(values, budget.step_k) for label, values in samples.items()}
-    rows = []
-    for config in configs:
-        ms = medians[config.label]
-        rows.append(
-            {
-                "env": config.env_id,
-                "algo": config.algo,
-                "latent": config.latent,
-                "loss_mode": config.loss_mode,
-                "ms_per_step": ms,
-                "min_ms_per_step": 1000.0 * min(samples[config.label]) / budget.step_k,
-                "steps_per_s": 1000.0 / ms,
-                "ratio_to_dqn": None if config.baseline is None else ms / medians[config.baseline],
-                "gflop_per_step": flops[config.label] / 1e9,
-                "flop_ratio_to_dqn": None if config.baseline is None else flops[config.label] / flops[config.baseline],
-                "samples_ms_per_step": [1000.0 * s / budget.step_k for s in samples[config.label]],
-            }
-        )
-    return {
-        "batch_size": BATCH_SIZE,
-        "gradient_steps_per_call": budget.step_k,
-        "rounds": budget.step_rounds,
-        "separate_envs": list(budget.separate_envs),
-        "buffer_fill": budget.buffer_fill,
-        "rows": rows,
-    }
+    return bench_gradient_steps(
+        buffer_fill=budget.buffer_fill,
+        k=budget.step_k,
+        warmup=budget.step_warmup,
+        rounds=budget.step_rounds,
+        separate_envs=budget.separate_envs,
+        threads=threads,
+        baseline=baseline,
+        breakdown_steps=10 * budget.step_k if breakdown else 0,
+    )
 
 
-def profile_train(budget: Budget, row_limit: int = 12) -> str:
+def guard_cost(steps: dict[str, Any], repeats: int = 2000) -> dict[str, Any]:
     """
-    ``torch.profiler`` tables (self CPU time) of ``train()``: DQN and CRAR on Catcher, CRAR's structured model on
-    KeyMaze, for a look at which ops dominate.
+    Cost of the non-finite guard (``CRAR._check_finite``, one check over every loss term of a step) against the
+    catcher's gradient step.
 
-    :param budget: sizes of the run
-    :param row_limit: rows per table
-    :return: the tables, as text
+    :param steps: the gradient-step section
+    :param repeats: checks timed
+    :return: microseconds per check and the fraction of a step
     """
-    from torch.profiler import ProfilerActivity, profile
-
-    text = []
-    fill = budget.buffer_fill
-    models: list[tuple[str, OffPolicyAlgorithm]] = [
-        ("DQN Catcher", make_dqn("CRAR/Catcher-v0", fill, fill)),
-        ("CRAR Catcher sum", make_crar("CRAR/Catcher-v0", fill, fill, "sum", latent_dim=3)),
-        ("CRAR KeyMaze structured sum", make_crar("CRAR/KeyMaze-v0", fill, fill, "sum", latent_channels=3)),
-    ]
-    for name, model in models:
-        prepare_for_train(model, budget)
-        with profile(activities=[ProfilerActivity.CPU]) as prof:
-            model.train(gradient_steps=4 * budget.step_k, batch_size=BATCH_SIZE)
-        table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=row_limit)
-        text.append(f"### {name}: {4 * budget.step_k} gradient steps\n\n```\n{table}\n```\n")
-    return "\n".join(text)
+    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=64, learning_starts=64, seed=SEED, device="cpu")
+    model.learn(64)
+    terms = model.compute_losses(model.replay_buffer.sample(BATCH_SIZE))  # type: ignore[union-attr]
+    terms = {term: value.detach() for term, value in terms.items()}
+    model._check_finite(terms)
+    seconds = min(timed(partial(model._check_finite, terms))[0] for _ in range(repeats))
+    row = next(r for r in steps["rows"] if r["label"] == "CRAR Catcher-v0 vector 3 sum")
+    return {"us_per_check": 1e6 * seconds, "fraction_of_step": 1000.0 * seconds / row["ms_per_step"], "terms": len(terms)}
 
 
 # -- 2. planning latency ------------------------------------------------------------------------------------------------
@@ -696,19 +540,28 @@ def env_steps_per_second(env_id: str, n_steps: int) -> float:
     return n_steps / elapsed
 
 
-def learn_steps_per_second(model: OffPolicyAlgorithm, budget: Budget) -> float:
+def learn_steps_per_second(model: OffPolicyAlgorithm, budget: Budget) -> tuple[float, float]:
     """
     Whole-run throughput of ``learn()`` after the buffer is filled: ``budget.learn_steps`` environment steps with one
-    gradient step each (``train_freq=1``), acting with the model's policy (epsilon-greedy).
+    gradient step each (``train_freq=1``), acting with the model's policy (epsilon-greedy), and the share of that
+    time spent outside ``train()`` (acting and planning, the buffer, the environment, logging).
 
     :param model: the model, with ``learning_starts == budget.learn_starts``
     :param budget: sizes of the run
-    :return: environment steps per second
+    :return: environment steps per second, and the fraction of the wall time outside the gradient steps
     """
     model.learn(budget.learn_starts)
+    train, in_train = model.train, [0.0]
+
+    def timed_train(gradient_steps: int, batch_size: int = BATCH_SIZE) -> None:
+        in_train[0] += timed(partial(train, gradient_steps=gradient_steps, batch_size=batch_size))[0]
+
+    model.train = timed_train  # type: ignore[method-assign]
     start = time.perf_counter()
     model.learn(budget.learn_steps, reset_num_timesteps=False)
-    return budget.learn_steps / (time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    model.train = train  # type: ignore[method-assign]
+    return budget.learn_steps / wall, (wall - in_train[0]) / wall
 
 
 def bench_throughput(budget: Budget) -> dict[str, Any]:
@@ -724,18 +577,14 @@ def bench_throughput(budget: Budget) -> dict[str, Any]:
         rates = [env_steps_per_second(env_id, budget.env_steps) for _ in range(budget.env_rounds)]
         env_rows.append({"env": env_id, "steps_per_s": statistics.median(rates), "samples": rates})
     starts, size = budget.learn_starts, budget.learn_starts + budget.learn_steps
-    learn_rows = [
-        {
-            "algo": "CRAR",
-            "setting": "Catcher, latent_dim 3, planning_depth 1, loss_mode sum",
-            "steps_per_s": learn_steps_per_second(make_crar("CRAR/Catcher-v0", starts, size, "sum", latent_dim=3), budget),
-        },
-        {
-            "algo": "DQN",
-            "setting": "Catcher, CRAR encoder + Q head, target_update_interval 1000",
-            "steps_per_s": learn_steps_per_second(make_dqn("CRAR/Catcher-v0", starts, size), budget),
-        },
-    ]
+    learn_rows = []
+    for algo, setting in [
+        ("CRAR", "Catcher, latent_dim 3, planning_depth 1, loss_mode sum"),
+        ("DQN", "Catcher, CRAR encoder + Q head, target_update_interval 1000"),
+    ]:
+        model = build_model(StepConfig("CRAR/Catcher-v0", algo, "vector 3", "sum" if algo == "CRAR" else "-"), size, starts)
+        steps_per_s, outside = learn_steps_per_second(model, budget)
+        learn_rows.append({"algo": algo, "setting": setting, "steps_per_s": steps_per_s, "outside_train_fraction": outside})
     return {
         "env_steps": budget.env_steps,
         "env_rounds": budget.env_rounds,
@@ -879,12 +728,27 @@ def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     :return: one entry per check with its value, threshold and verdict
     """
     checks: list[tuple[str, float, str, float, str]] = []
-    for r in results["gradient_step"]["rows"]:
-        if r["algo"] == "CRAR" and r["loss_mode"] == "sum" and r["latent"].startswith("vector"):
+    crar_rows = [r for r in results["gradient_step"]["rows"] if r["algo"] == "CRAR" and r["loss_mode"] == "sum"]
+    reference = [r for r in crar_rows if not r["options"]]
+    for r in reference:
+        if r["speedup_vs_baseline"] is not None:
+            how = f"{r['env']}, {r['latent']}, vs {results['gradient_step']['baseline_commit']}"
+            checks.append(("speedup", r["speedup_vs_baseline"], ">=", 2.5, how))
+    for r in reference:
+        if r["env"] == "CRAR/KeyMaze-v0":
+            checks.append(("efficiency", r["efficiency"], ">=", 0.40, f"{r['env']}, {r['latent']}"))
+    for r in reference:
+        if r["latent"].startswith("vector"):
             checks.append(("step_ratio", r["ratio_to_dqn"], "<=", 1.5, f"{r['env']}, same encoder and Q head"))
     for r in results["planning"]["rows"]:
-        if r["n_obs"] == 1 and r["depth"] == 3:
-            checks.append(("planning_d3", r["batched_ratio_to_d0"], "<=", 3.0, f"{r['model']}, batched planner"))
+        if r["n_obs"] == 1 and r["depth"] == 3 and "vector" in r["model"]:
+            checks.append(("planning_d3", r["batched_ratio_to_d0"], "<=", 2.0, f"{r['model']}, encode + plan"))
+            if r["predict_ratio_to_d0"] is not None:
+                checks.append(("planning_d3", r["predict_ratio_to_d0"], "<=", 2.0, f"{r['model']}, policy.predict"))
+    crar_learn = next(r for r in results["throughput"]["learn"]["rows"] if r["algo"] == "CRAR")
+    checks.append(("learn_overhead", crar_learn["outside_train_fraction"], "<=", 0.10, crar_learn["setting"]))
+    guard = results["guard"]
+    checks.append(("guard_cost", guard["fraction_of_step"], "<", 0.03, f"{guard['us_per_check']:.0f} µs per check, Catcher"))
     for r in results["planning"]["rows"]:
         if r["n_obs"] == 1 and r["depth"] == 6:
             checks.append(("batched_speedup_d6", r["speedup_batched_vs_recursive"], ">=", 10.0, r["model"]))
@@ -924,25 +788,12 @@ def markdown(results: dict[str, Any]) -> str:
         "",
         "## 1. Gradient step time (batch 32)",
         "",
-        f"Median over {results['gradient_step']['rounds']} round-robin rounds of "
-        f"`train(gradient_steps={results['gradient_step']['gradient_steps_per_call']})`, per gradient step; "
-        f"buffer filled with {results['gradient_step']['buffer_fill']} random transitions; "
-        f"`loss_mode=\"separate\"` timed on {', '.join(results['gradient_step']['separate_envs'])}. "
-        "Ratio to DQN: ratio of medians, to the DQN row of the same environment (for the structured abstract state, "
-        "whose heads differ, to the vector DQN). FLOPs: matrix products and convolutions per gradient step (forward "
-        "and backward, "
-        "torch.utils.flop_counter, in a call of as many steps as timed), independent of machine load.",
+        *markdown_table(results["gradient_step"]),
         "",
-        "| env | algo | abstract state | loss mode | ms / step | min ms / step | steps / s | ratio to DQN | GFLOP / step "
-        "| FLOP ratio |",
-        "|---|---|---|---|---:|---:|---:|---:|---:|---:|",
+        f"Non-finite guard (`CRAR._check_finite`, one `isfinite` over the {results['guard']['terms']} loss terms): "
+        f"{results['guard']['us_per_check']:.1f} µs per gradient step, {100 * results['guard']['fraction_of_step']:.2f} % "
+        "of the catcher's step.",
     ]
-    for r in results["gradient_step"]["rows"]:
-        lines.append(
-            f"| {r['env']} | {r['algo']} | {r['latent']} | {r['loss_mode']} | {r['ms_per_step']:.2f} | "
-            f"{r['min_ms_per_step']:.2f} | {r['steps_per_s']:.1f} | {_fmt(r['ratio_to_dqn'])} | {r['gflop_per_step']:.3f} | "
-            f"{_fmt(r['flop_ratio_to_dqn'])} |"
-        )
     plan_section = results["planning"]
     lines += [
         "",
@@ -983,10 +834,13 @@ def markdown(results: dict[str, Any]) -> str:
         f"`learn()`: {learn['timed_steps']} environment steps after `learning_starts={learn['learning_starts']}`, "
         "train_freq 1, one gradient step per environment step, epsilon-greedy acting:",
         "",
-        "| algo | setting | env steps / s |",
-        "|---|---|---:|",
+        "| algo | setting | env steps / s | time outside the gradient steps |",
+        "|---|---|---:|---:|",
     ]
-    lines += [f"| {r['algo']} | {r['setting']} | {r['steps_per_s']:.1f} |" for r in learn["rows"]]
+    lines += [
+        f"| {r['algo']} | {r['setting']} | {r['steps_per_s']:.1f} | {100 * r['outside_train_fraction']:.1f} % |"
+        for r in learn["rows"]
+    ]
     mem = results["memory"]
     lines += [
         "",
@@ -1025,8 +879,6 @@ def markdown(results: dict[str, Any]) -> str:
             f"| {t['description']} | {t['how']} | {t['value']:.3f} | {t['op']} {t['threshold']:g} | "
             f"{'PASS' if t['pass'] else 'MISS'} |"
         )
-    if "profile" in results:
-        lines += ["", "## Profile (torch.profiler, self CPU time)", "", results["profile"]]
     return "\n".join(lines) + "\n"
 
 
@@ -1046,7 +898,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         help="where to write the results (default: benchmarks/results)",
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    parser.add_argument("--profile", action="store_true", help="add torch.profiler tables of CRAR vs DQN train()")
+    parser.add_argument("--profile", action="store_true", help="add where a step's time goes (torch.profiler)")
+    parser.add_argument("--baseline", help="a commit of this repository to time side by side, e.g. ed6c3d9")
     args = parser.parse_args(argv)
     argv_used = sys.argv[1:] if argv is None else argv
 
@@ -1068,7 +921,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     }
     sections: list[tuple[str, Callable[[Budget], dict[str, Any]]]] = [
         ("memory", bench_memory),
-        ("gradient_step", bench_gradient_steps),
+        ("gradient_step", partial(bench_steps, baseline=args.baseline, threads=args.threads, breakdown=args.profile)),
+        ("guard", lambda _: guard_cost(results["gradient_step"])),
         ("planning", bench_planning),
         ("throughput", bench_throughput),
     ]
@@ -1077,8 +931,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         results[name] = bench(budget)
         results[name]["wall_time_s"] = time.perf_counter() - section_start
         print(f"[bench] {name}: {results[name]['wall_time_s']:.1f} s", flush=True)
-    if args.profile:
-        results["profile"] = profile_train(budget)
     results["targets"] = evaluate_targets(results)
     results["meta"]["wall_time_s"] = time.perf_counter() - start
 

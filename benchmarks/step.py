@@ -101,13 +101,14 @@ def step_configs(separate_envs: tuple[str, ...], stop_gradient: bool = True) -> 
 
 
 # -- inside a worker ------------------------------------------------------------------------------------------------
-def build_model(config: StepConfig, buffer_fill: int) -> Any:
+def build_model(config: StepConfig, buffer_fill: int, learning_starts: int | None = None) -> Any:
     """
     Build a configuration with the ``sb3_crar`` of this process: SB3's DQN with CRAR's encoder (``CRARCnnEncoder``,
     3 features) and CRAR's Q head (dense 20, 50, 20, tanh), or CRAR with the paper's settings; batch 32, RMSprop.
 
     :param config: the row
-    :param buffer_fill: replay buffer size and ``learning_starts``
+    :param buffer_fill: replay buffer size (and ``learning_starts`` unless given)
+    :param learning_starts: random transitions collected before training (default ``buffer_fill``)
     :return: the model, its buffer not filled yet
     """
     import torch as th
@@ -117,7 +118,11 @@ def build_model(config: StepConfig, buffer_fill: int) -> Any:
     from sb3_crar.policies import CRARCnnEncoder
 
     common: dict[str, Any] = dict(
-        buffer_size=buffer_fill, learning_starts=buffer_fill, batch_size=BATCH_SIZE, seed=SEED, device="cpu"
+        buffer_size=buffer_fill,
+        learning_starts=buffer_fill if learning_starts is None else learning_starts,
+        batch_size=BATCH_SIZE,
+        seed=SEED,
+        device="cpu",
     )
     if config.algo == "DQN":
         policy_kwargs = dict(

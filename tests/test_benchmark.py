@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ["meta", "memory", "gradient_step", "planning", "throughput", "targets"]
+SECTIONS = ["meta", "memory", "gradient_step", "guard", "planning", "throughput", "targets"]
 
 
 def _positive(value: object) -> bool:
@@ -15,7 +15,15 @@ def _positive(value: object) -> bool:
 
 def test_quick_benchmark_writes_every_section(tmp_path):
     completed = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench.py"), "--quick", "--output-dir", str(tmp_path)],
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "bench.py"),
+            "--quick",
+            "--baseline",
+            "HEAD",
+            "--output-dir",
+            str(tmp_path),
+        ],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -31,9 +39,16 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     assert {(r["algo"], r["env"]) for r in steps} >= {("DQN", "CRAR/Catcher-v0"), ("CRAR", "CRAR/KeyMaze-v0")}
     assert {r["loss_mode"] for r in steps if r["algo"] == "CRAR"} == {"sum", "separate"}
     assert any(r["latent"].startswith("structured") for r in steps)
+    assert any(r["options"] == {"stop_gradient_next": True} for r in steps)
+    assert results["gradient_step"]["baseline_commit"]
     for row in steps:
         assert _positive(row["ms_per_step"]) and _positive(row["steps_per_s"])
         assert row["ratio_to_dqn"] is None if row["algo"] == "DQN" else _positive(row["ratio_to_dqn"])
+        assert 0 < row["efficiency"] < 1 and _positive(row["gflop_per_step"])
+        # HEAD's tree has every option but the newest; rows it cannot build have no baseline time
+        assert row["speedup_vs_baseline"] is None or _positive(row["speedup_vs_baseline"])
+    assert any(_positive(row["speedup_vs_baseline"]) for row in steps)
+    assert 0 < results["guard"]["fraction_of_step"] < 1
 
     planning = results["planning"]["rows"]
     assert {(r["model"], r["depth"], r["n_obs"]) for r in planning} == {
@@ -52,6 +67,7 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     assert all(_positive(r["steps_per_s"]) for r in throughput["envs"])
     assert {r["algo"] for r in throughput["learn"]["rows"]} == {"CRAR", "DQN"}
     assert all(_positive(r["steps_per_s"]) for r in throughput["learn"]["rows"])
+    assert all(0 < r["outside_train_fraction"] < 1 for r in throughput["learn"]["rows"])
 
     memory = results["memory"]
     plain, optimized = sorted(memory["rows"], key=lambda r: r["optimize_memory_usage"])
@@ -60,7 +76,16 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     assert all(_positive(r["resident_after_fill"]) and _positive(r["resident_200k"]) for r in memory["rows"])
     assert isinstance(memory["crar_optimize_memory_usage"]["accepted"], bool)
 
-    assert {t["target"] for t in results["targets"]} == {"step_ratio", "planning_d3", "batched_speedup_d6", "buffer_gib"}
+    assert {t["target"] for t in results["targets"]} == {
+        "speedup",
+        "efficiency",
+        "step_ratio",
+        "planning_d3",
+        "learn_overhead",
+        "guard_cost",
+        "batched_speedup_d6",
+        "buffer_gib",
+    }
     assert all(_positive(t["value"]) and isinstance(t["pass"], bool) for t in results["targets"])
 
     report = (tmp_path / "bench.md").read_text()
