@@ -53,6 +53,9 @@ DEFAULT_LOSS_WEIGHTS: dict[str, float] = {
 
 LOSS_MODES = ("sum", "separate")
 
+#: The planning settings (owned by the policy) and their defaults.
+PLANNING_DEFAULTS: dict[str, Any] = {"planning_depth": 1, "planning_branching": None, "max_planning_nodes": MAX_PLANNING_NODES}
+
 #: Gradient steps between two measures of ``train/planning_agreement``.
 AGREEMENT_INTERVAL = 100
 
@@ -221,12 +224,20 @@ class CRAR(OffPolicyAlgorithm):
         self.lr_decay_factor = lr_decay_factor
         self.lr_decay_interval = lr_decay_interval
         self.stop_gradient_next = stop_gradient_next
-        # never mutate the caller's dict (e.g. one shared across Optuna trials); planning settings given in
-        # policy_kwargs take precedence over the keyword arguments
+        # never mutate the caller's dict (e.g. one shared across Optuna trials). The planning settings belong to the
+        # policy: they go into the policy's constructor arguments (saved once, with them) and the policy owns them
+        # once built; the properties below forward to it
         self.policy_kwargs = dict(self.policy_kwargs)
-        self._planning_depth = self.policy_kwargs.get("planning_depth", planning_depth)
-        self._planning_branching = self.policy_kwargs.get("planning_branching", planning_branching)
-        self._max_planning_nodes = self.policy_kwargs.get("max_planning_nodes", max_planning_nodes)
+        given = dict(
+            planning_depth=planning_depth, planning_branching=planning_branching, max_planning_nodes=max_planning_nodes
+        )
+        for name, value in given.items():
+            if name in self.policy_kwargs and self.policy_kwargs[name] != value:
+                raise ValueError(
+                    f"{name}: given twice, {self.policy_kwargs[name]!r} in policy_kwargs and {value!r} as an argument of "
+                    f"CRAR; pass it once, as an argument: CRAR(..., {name}={self.policy_kwargs[name]!r})"
+                )
+        self.policy_kwargs.update(given)
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
         if _init_setup_model:
@@ -240,7 +251,10 @@ class CRAR(OffPolicyAlgorithm):
                 f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {self.action_space}"
             )
         n_actions = int(self.action_space.n)
-        check_planning_tree(self._planning_branching, self._planning_depth, n_actions, self._max_planning_nodes)
+        planning = self.policy_kwargs
+        check_planning_tree(
+            planning["planning_branching"], planning["planning_depth"], n_actions, planning["max_planning_nodes"]
+        )
         for name, minimum in (("buffer_size", 1), ("batch_size", 1), ("learning_starts", 0)):
             value = getattr(self, name)
             if not _is_int(value) or value < minimum:
@@ -315,16 +329,9 @@ class CRAR(OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         keep_freed_memory()
-        for name in ("planning_depth", "planning_branching", "max_planning_nodes"):
-            if name in self.__dict__:  # CRAR.load(path, planning_depth=3) writes the plain attribute
-                setattr(self, f"_{name}", self.__dict__.pop(name))
-        self._max_planning_nodes = getattr(self, "_max_planning_nodes", MAX_PLANNING_NODES)  # models saved before
         self.policy_kwargs = {
             **self.policy_kwargs,
             "decoder": self.policy_kwargs.get("decoder", False) or self.loss_weights.get("reconstruction", 0.0) > 0,
-            "planning_depth": self._planning_depth,
-            "planning_branching": self._planning_branching,
-            "max_planning_nodes": self._max_planning_nodes,
         }
         super()._setup_model()
         self._create_aliases()
@@ -364,36 +371,96 @@ class CRAR(OffPolicyAlgorithm):
             terms = [t for t in terms if t != "interpretability"]
         return terms
 
-    # -- planning settings, changeable on a loaded model ---------------------------------------------------------------
+    # -- planning settings: the policy's, changeable on a loaded model --------------------------------------------
+    def _planning_setting(self, name: str) -> Any:
+        policy = self.__dict__.get("policy")  # None until _setup_model: the constructor arguments then
+        return getattr(policy, name) if policy is not None else self.policy_kwargs.get(name, PLANNING_DEFAULTS[name])
+
+    def _set_planning_setting(self, name: str, value: Any) -> None:
+        setattr(self.policy, name, value)  # the policy validates it
+        self.policy_kwargs[name] = getattr(self.policy, name)  # what a saved model is rebuilt with
+
     @property
     def planning_depth(self) -> int:
-        """Planning depth D used to act (0: greedy in Q)."""
-        return self._planning_depth
+        """Planning depth D used to act (0: greedy in Q); the policy's."""
+        return self._planning_setting("planning_depth")
 
     @planning_depth.setter
     def planning_depth(self, depth: int) -> None:
-        self.policy.planning_depth = depth
-        self._planning_depth = self.policy_kwargs["planning_depth"] = self.policy.planning_depth
+        self._set_planning_setting("planning_depth", depth)
 
     @property
     def planning_branching(self) -> int | list[int] | None:
-        """Actions expanded per tree level."""
-        return self._planning_branching
+        """Actions expanded per tree level; the policy's."""
+        return self._planning_setting("planning_branching")
 
     @planning_branching.setter
     def planning_branching(self, branching: int | list[int] | None) -> None:
-        self.policy.planning_branching = branching
-        self._planning_branching = self.policy_kwargs["planning_branching"] = self.policy.planning_branching
+        self._set_planning_setting("planning_branching", branching)
 
     @property
     def max_planning_nodes(self) -> int:
-        """The most nodes the planning tree of one observation may have."""
-        return self._max_planning_nodes
+        """The most nodes the planning tree of one observation may have; the policy's."""
+        return self._planning_setting("max_planning_nodes")
 
     @max_planning_nodes.setter
     def max_planning_nodes(self, max_nodes: int) -> None:
-        self.policy.max_planning_nodes = max_nodes
-        self._max_planning_nodes = self.policy_kwargs["max_planning_nodes"] = self.policy.max_planning_nodes
+        self._set_planning_setting("max_planning_nodes", max_nodes)
+
+    def set_planning(
+        self,
+        planning_depth: int | None = None,
+        planning_branching: int | list[int] | None | str = "unchanged",
+        max_planning_nodes: int | None = None,
+    ) -> None:
+        """
+        Change several planning settings at once, checked together (setting them one by one may pass through a
+        combination that is refused, e.g. a deeper tree before a higher node limit).
+
+        :param planning_depth: the new depth (None: unchanged)
+        :param planning_branching: the new branching (``"unchanged"``: unchanged; None is a valid branching)
+        :param max_planning_nodes: the new node limit (None: unchanged)
+        """
+        depth = self.planning_depth if planning_depth is None else planning_depth
+        branching = self.planning_branching if planning_branching == "unchanged" else planning_branching
+        max_nodes = self.max_planning_nodes if max_planning_nodes is None else max_planning_nodes
+        check_planning_tree(branching, depth, int(self.action_space.n), max_nodes)  # type: ignore[arg-type, attr-defined]
+        # the combination is valid; get there through valid ones: the higher limit, depth 0, the branching, the depth
+        self._set_planning_setting("max_planning_nodes", max(max_nodes, self.max_planning_nodes))
+        self._set_planning_setting("planning_depth", 0)
+        self._set_planning_setting("planning_branching", branching)
+        self._set_planning_setting("planning_depth", depth)
+        self._set_planning_setting("max_planning_nodes", max_nodes)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfCRAR],
+        path: Any,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfCRAR:
+        """
+        Load a model (SB3's ``load``); ``planning_depth``, ``planning_branching`` and ``max_planning_nodes`` given
+        here replace the saved ones, e.g. ``CRAR.load(path, planning_depth=6)``.
+
+        :param path: path to the file (or a file-like object) to load the agent from
+        :param env: the new environment to run the loaded model on
+        :param device: device on which the code should run
+        :param custom_objects: objects to replace upon loading (see SB3's ``load``)
+        :param print_system_info: whether to print the system info of the saved model
+        :param force_reset: force a call to ``reset()`` before training
+        :param kwargs: attributes to change in the loaded model
+        :return: the loaded model
+        """
+        planning = {name: kwargs.pop(name) for name in PLANNING_DEFAULTS if name in kwargs}
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if planning:
+            model.set_planning(**planning)
+        return model
 
     # -- training ----------------------------------------------------------------------------------------------------
     def _on_step(self) -> None:

@@ -97,5 +97,22 @@ def test_policy_kwargs_of_the_caller_are_not_modified():
     policy_kwargs = dict(latent_dim=2)
     CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=policy_kwargs, planning_depth=2)
     assert policy_kwargs == dict(latent_dim=2)
-    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(planning_depth=3))
-    assert model.planning_depth == 3
+    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(planning_depth=2), planning_depth=2)
+    assert model.planning_depth == 2
+
+
+def test_planning_settings_live_in_the_policy_and_are_saved_once(tmp_path):
+    import pytest
+
+    with pytest.raises(ValueError, match=r"planning_depth: given twice, 3 in policy_kwargs and 1 as an argument"):
+        CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(planning_depth=3))
+    model = CRAR("MlpPolicy", "CartPole-v1", planning_depth=2, seed=0)
+    model.policy.planning_depth = 4  # the policy owns the value; CRAR forwards to it
+    assert model.planning_depth == 4
+    model.planning_depth = 1
+    assert model.policy.planning_depth == 1 and model.policy_kwargs["planning_depth"] == 1
+    model.save(tmp_path / "crar.zip")
+    assert not any(name.startswith("_planning") or name == "_max_planning_nodes" for name in vars(model))
+    loaded = CRAR.load(tmp_path / "crar.zip", planning_depth=12, planning_branching=[2] * 12, max_planning_nodes=10_000)
+    assert (loaded.planning_depth, loaded.planning_branching, loaded.max_planning_nodes) == (12, [2] * 12, 10_000)
+    assert CRAR.load(tmp_path / "crar.zip").planning_depth == 1

@@ -236,9 +236,11 @@ def test_max_planning_nodes_raises_and_lowers_the_limit(tmp_path):
     assert relaxed.policy.max_planning_nodes == 10**8
 
 
-def test_max_planning_nodes_in_policy_kwargs():
-    model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(max_planning_nodes=50))
+def test_max_planning_nodes_is_a_crar_argument_not_a_second_policy_kwarg():
+    model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, max_planning_nodes=50)
     assert model.max_planning_nodes == model.policy.max_planning_nodes == 50
+    with pytest.raises(ValueError, match="max_planning_nodes: given twice"):
+        CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(max_planning_nodes=50))
 
 
 def test_predict_checks_the_tree_before_expanding_it():
