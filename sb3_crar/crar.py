@@ -555,18 +555,19 @@ class CRAR(OffPolicyAlgorithm):
             th.nn.utils.clip_grad_norm_(list(self.policy.online_parameters()), self.max_grad_norm, foreach=True)
         optimizer.step()
 
-    def _check_finite(self, terms: dict[str, th.Tensor]) -> None:
+    def _check_finite(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
         """
-        Stop training before a NaN or infinite loss reaches the optimizer. One check (one device synchronisation)
-        for all the terms; only when it fails are the terms looked at one by one.
+        Stop training before a NaN or infinite loss reaches the optimizer. The terms are read from the device once
+        (one synchronisation per gradient step, which also gives the values that ``train()`` logs).
 
         :param terms: the unweighted loss terms (scalars) of the current gradient step
+        :return: the terms as Python floats
         :raises NonFiniteLossError: naming the non-finite terms and the gradient step
         """
-        values = th.stack([value.detach() for value in terms.values()])
-        if bool(th.isfinite(values).all()):
-            return
-        bad = {term: value for term, value in zip(terms, values.tolist(), strict=True) if not math.isfinite(value)}
+        values = dict(zip(terms, th.stack([value.detach() for value in terms.values()]).tolist(), strict=True))
+        bad = {term: value for term, value in values.items() if not math.isfinite(value)}
+        if not bad:
+            return values
         applied = (
             "this term's step was not applied (the steps of the terms before it in this gradient step were)"
             if self.loss_mode == "separate"
@@ -582,30 +583,32 @@ class CRAR(OffPolicyAlgorithm):
         """
         Do ``gradient_steps`` gradient steps on batches of the replay buffer.
 
+        On a GPU, each gradient step reads its loss terms back once (the non-finite guard and the logged values),
+        so ``train(1)``, SB3's default and :meth:`learn_offline`'s, synchronises with the device once.
+
         :param gradient_steps: number of gradient steps
         :param batch_size: minibatch size
         :raises NonFiniteLossError: when a loss term is NaN or infinite (checked before each optimizer step)
         """
         self.policy.set_training_mode(True)
-        logged: dict[str, list[th.Tensor]] = {}
+        logged: dict[str, list[float]] = {}
         for _ in range(gradient_steps):
             self._update_learning_rate(self.policy.optimizer)
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             if self.loss_mode == "sum":
                 terms = self.compute_losses(data)
-                self._check_finite(terms)
+                values = self._check_finite(terms)
                 total = th.stack([self.loss_weights[t] * v for t, v in terms.items()]).sum()
                 self._optimizer_step(self.policy.optimizer, total)
             else:
-                terms = {}
+                values = {}
                 for term, optimizer in self.term_optimizers.items():
-                    terms[term] = self.compute_losses(data, [term])[term]
-                    self._check_finite({term: terms[term]})
-                    self._optimizer_step(optimizer, terms[term])
-                total = th.stack([self.loss_weights[t] * v.detach() for t, v in terms.items()]).sum()
-            for term, value in terms.items():
-                logged.setdefault(term, []).append(value.detach())
-            logged.setdefault("loss", []).append(total.detach())
+                    loss = self.compute_losses(data, [term])[term]
+                    values |= self._check_finite({term: loss})
+                    self._optimizer_step(optimizer, loss)
+            for term, value in values.items():
+                logged.setdefault(term, []).append(value)
+            logged.setdefault("loss", []).append(sum(self.loss_weights[t] * v for t, v in values.items()))
             self._n_updates += 1
             if self._n_updates % self.target_update_interval == 0:
                 polyak_update(self.policy.online_target_sources(), self.policy.target_parameters(), self.tau)
@@ -615,9 +618,9 @@ class CRAR(OffPolicyAlgorithm):
         # (every call would add ~15% to a step)
         if self.planning_depth > 0 and gradient_steps > 0 and self._n_updates % AGREEMENT_INTERVAL < gradient_steps:
             self.logger.record("train/planning_agreement", self.planning_agreement(data.observations[:16]))
-        for term, values in logged.items():
+        for term, floats in logged.items():
             key = "train/loss" if term == "loss" else f"train/{term}_loss"
-            self.logger.record(key, th.stack(values).mean().item())
+            self.logger.record(key, float(np.mean(floats)))
 
     def planning_agreement(self, observations: th.Tensor) -> float:
         """
