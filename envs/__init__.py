@@ -9,6 +9,10 @@ Importing ``crar_envs`` registers:
 
 Observations are ``uint8`` channel-first images (1, H, W). Episode caps are constructor keyword arguments
 (``max_episode_steps``) handled inside the environments, so no ``TimeLimit`` wrapper is added.
+
+Beyond the paper, :func:`minigrid_pixels` (``crar_envs.minigrid_pixels("MiniGrid-Empty-8x8-v0", tile_size=8)``) and
+the :class:`MiniGridPixels` wrapper give MiniGrid environments as channel-first RGB images of the full grid; they
+need the optional ``minigrid`` package (``pip install "sb3-crar[minigrid]"``), imported only when used.
 """
 
 import gymnasium
@@ -16,9 +20,9 @@ import gymnasium
 from .catcher import CatcherEnv
 from .key_maze import KeyMazeEnv
 from .simple_maze import SimpleMazeEnv
-from .wrappers import NegativeImage
+from .wrappers import MiniGridPixels, NegativeImage, minigrid_pixels
 
-__all__ = ["CatcherEnv", "KeyMazeEnv", "NegativeImage", "SimpleMazeEnv"]
+__all__ = ["CatcherEnv", "KeyMazeEnv", "MiniGridPixels", "NegativeImage", "SimpleMazeEnv", "minigrid_pixels"]
 
 _ENTRY_POINTS = {
     "CRAR/SimpleMaze-v0": "crar_envs.simple_maze:SimpleMazeEnv",

@@ -1,8 +1,9 @@
 """
 Catcher with the paper's settings: online, random behaviour policy, replay memory, 3-D abstract state.
 
-Trains CRAR on ``CRAR/Catcher-v0`` (SPEC.md §2 hyperparameters: RMSprop lr 5e-4 x 0.9 every 2000 gradient steps,
-batch 32, discount 0.9, target refresh every 1000 gradient steps, β = 0.2), writes TensorBoard logs, evaluates the
+Trains CRAR on ``CRAR/Catcher-v0`` with the paper's settings (``sb3_crar.paper.CATCHER``: the paper's appendix,
+"Details on the catcher", and the reference code: RMSprop lr 5e-4 x 0.9 every 2000 gradient steps, batch 32,
+discount 0.9, target refresh every 1000 gradient steps, β = 0.2), writes TensorBoard logs, evaluates the
 greedy policy (D = 0) and the planning policy (D = 1) during training, and at the end prints the catch rate over
 200 episodes. Results go to ``results/catcher.json`` (``results/catcher_quick.json`` with ``--quick``), with two
 figures beside it: ``<name>_representation.png``, the 3-D abstract state of every state (the paper's Fig. 6), and
@@ -15,28 +16,25 @@ figures beside it: ``<name>_representation.png``, the 3-D abstract state of ever
 
 import argparse
 import csv
-import json
-import platform
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from common import TEST_SEED, add_common_arguments, apply_quick, make_model, run_metadata, set_threads, write_json
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
 
-matplotlib.use("Agg")
+from sb3_crar import CRAR
+from sb3_crar.paper import CATCHER
+from sb3_crar.plotting import new_figure, save_abstract_state_figure, save_figure
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch as th  # noqa: E402
-from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
-from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
-from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
-from stable_baselines3.common.logger import configure  # noqa: E402
-from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
-
-from sb3_crar import CRAR  # noqa: E402
-from sb3_crar.plotting import save_abstract_state_figure  # noqa: E402
+#: Seed of the final evaluation's episodes.
+FINAL_EVAL_SEED = 12345
+#: The ``--quick`` run.
+QUICK = dict(timesteps=3000, eval_freq=1000)
 
 
 def catch_rate(model: CRAR, n_episodes: int, depth: int, seed: int) -> float:
@@ -51,7 +49,7 @@ def catch_rate(model: CRAR, n_episodes: int, depth: int, seed: int) -> float:
     """
     train_depth = model.planning_depth
     model.planning_depth = depth
-    eval_env = make_vec_env("CRAR/Catcher-v0", n_envs=1, seed=seed)
+    eval_env = make_vec_env(CATCHER.env_id, n_envs=1, seed=seed)
     rewards, _ = evaluate_policy(model, eval_env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
     model.planning_depth = train_depth
     return float(np.mean(np.asarray(rewards) > 0))
@@ -76,7 +74,7 @@ class CatchRateCallback(BaseCallback):
         if self.n_calls % self.eval_freq == 0:
             model = self.model
             assert isinstance(model, CRAR)
-            rates = [catch_rate(model, self.n_episodes, depth, seed=10_000 + self.n_calls) for depth in (0, 1)]
+            rates = [catch_rate(model, self.n_episodes, depth, seed=TEST_SEED + self.n_calls) for depth in (0, 1)]
             self.history.append((self.num_timesteps, *rates))
             self.logger.record("eval/catch_rate_d0", rates[0])
             self.logger.record("eval/catch_rate_d1", rates[1])
@@ -96,7 +94,8 @@ def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
     with open(progress_csv, newline="") as file:
         rows = list(csv.DictReader(file))
     columns = sorted(c for c in rows[0] if c.startswith("train/") and c.endswith("loss"))
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = new_figure(figsize=(7, 4.5))
+    ax = fig.subplots()
     for column in columns:
         points = np.array([(float(r["time/total_timesteps"]), float(r[column])) for r in rows if r.get(column)])
         if len(points) == 0:
@@ -109,15 +108,12 @@ def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
     ax.set_title(title)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--timesteps", type=int, default=50_000, help="environment steps (= gradient steps)")
+    parser.add_argument("--timesteps", type=int, default=CATCHER.run["timesteps"], help="environment steps (= gradient steps)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--loss-mode", choices=["sum", "separate"], default="sum")
     parser.add_argument(
@@ -125,39 +121,27 @@ def main() -> None:
     )
     parser.add_argument("--eval-freq", type=int, default=5000, help="steps between catch-rate evaluations")
     parser.add_argument("--eval-episodes", type=int, default=200, help="episodes of the final evaluation")
-    parser.add_argument("--quick", action="store_true", help="a minutes-long run (3000 steps)")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    add_common_arguments(parser, threads=0, quick=f"a minutes-long run ({QUICK['timesteps']} steps)")
     parser.add_argument("--tensorboard-log", default="runs/catcher")
     parser.add_argument("--output", default=None, help="results JSON (default: results/catcher[_quick].json)")
     args = parser.parse_args()
-    if args.quick:
-        args.timesteps, args.eval_freq = 3000, 1000
+    apply_quick(args, QUICK)
     if args.output is None:
         args.output = "results/catcher_quick.json" if args.quick else "results/catcher.json"
 
-    if args.threads > 0:
-        th.set_num_threads(args.threads)
-    model = CRAR(
-        "CnnPolicy",
-        "CRAR/Catcher-v0",
-        learning_rate=5e-4,
-        lr_decay_factor=0.9,
-        lr_decay_interval=2000,
-        buffer_size=max(args.timesteps, 1000),
+    set_threads(args.threads)
+    meta = run_metadata()
+    model = make_model(
+        CATCHER,
+        args.seed,
+        max(args.timesteps, 1000),
+        env=CATCHER.env_id,
         learning_starts=100,
-        batch_size=32,
-        gamma=0.9,
-        target_update_interval=1000,
-        exploration_initial_eps=1.0,  # the paper's random behaviour policy
-        exploration_final_eps=1.0,
         loss_mode=args.loss_mode,
         stop_gradient_next=args.stop_gradient_next,
         planning_depth=0,
-        policy_kwargs=dict(latent_dim=3),
-        seed=args.seed,
         verbose=0,
     )
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     name = Path(args.output).stem
     log_dir = Path(args.tensorboard_log) / name
     model.set_logger(configure(str(log_dir), ["csv", "tensorboard"]))
@@ -165,7 +149,7 @@ def main() -> None:
     start = time.perf_counter()
     model.learn(args.timesteps, callback=CatchRateCallback(args.eval_freq, 50, history), tb_log_name="CRAR")
     train_seconds = time.perf_counter() - start
-    final = {f"catch_rate_d{d}": catch_rate(model, args.eval_episodes, d, seed=12345) for d in (0, 1)}
+    final = {f"catch_rate_d{d}": catch_rate(model, args.eval_episodes, d, seed=FINAL_EVAL_SEED) for d in (0, 1)}
     env = model.get_env()
     assert isinstance(env, DummyVecEnv)
     observations, states = env.envs[0].unwrapped.enumerate_states()  # type: ignore[attr-defined]
@@ -189,23 +173,19 @@ def main() -> None:
         ),
     }
     result = {
-        "command": "python examples/catcher.py" + (" --quick" if args.quick else f" --timesteps {args.timesteps}"),
+        **meta,
         "seed": args.seed,
         "timesteps": args.timesteps,
         "gradient_steps": model._n_updates,
         "loss_mode": args.loss_mode,
         "stop_gradient_next": args.stop_gradient_next,
-        "argv": [Path(sys.executable).name, *sys.argv],
         "eval_episodes": args.eval_episodes,
         **final,
         "history": [{"timestep": t, "catch_rate_d0": a, "catch_rate_d1": b} for t, a, b in history],
         "train_wall_seconds": round(train_seconds, 1),
         "figures": figures,
-        "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads",
-        "commit": commit,
     }
-    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.output).write_text(json.dumps(result, indent=2) + "\n")
+    write_json(Path(args.output), result)
     print(f"greedy (D=0) catch rate over {args.eval_episodes} episodes: {final['catch_rate_d0']:.3f}")
     print(f"planning (D=1) catch rate over {args.eval_episodes} episodes: {final['catch_rate_d1']:.3f}")
     print(f"training wall time: {train_seconds:.0f} s for {args.timesteps} steps; results in {args.output}")

@@ -1,12 +1,13 @@
 """
-The paper's exploration experiment (section "Discussion", appendix "app:laby"): the simple maze with its top part
-never visited in the data, then novelty-seeking planning in the 2-D abstract space.
+The paper's exploration experiment (section "Discussion", and the paper's appendix on the simple maze): the simple
+maze with its top part never visited in the data, then novelty-seeking planning in the 2-D abstract space.
 
 1. Data: 5000 transitions of a uniformly random policy starting at the doorway, episodes of 500 steps, except that
    every transition into the top part (rows ``--top-rows`` of the 8 x 8 grid, by default rows 1 and 2, the two
    upper rows of free cells of both rooms: 10 of the 31 cells) is discarded and a new episode starts.
-2. Training: CRAR offline on that data, with the settings of ``examples/simple_maze.py`` (CnnPolicy, a 2-D abstract
-   state, learning rate 5e-4 decayed by 10 % every 2000 gradient steps as in the paper's appendix, batch 32).
+2. Training: CRAR offline on that data, with the simple maze's settings (``sb3_crar.paper.EXPLORATION``: CnnPolicy, a
+   2-D abstract state, learning rate 5e-4 decayed by 10 % every 2000 gradient steps as in the paper's appendix,
+   batch 32).
 3. Exploration: ``--episodes`` episodes of ``--explore-steps`` steps from the doorway with
 
    - ``novelty``: at every step, the first action of the action sequence of length ``--depth`` whose predicted
@@ -27,32 +28,27 @@ state, the top-part cells marked as unseen, with the path of the first ``novelty
 """
 
 import argparse
-import json
-import shlex
-import subprocess
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import matplotlib
+import numpy as np
+import torch as th
+from common import add_common_arguments, apply_quick, make_model, run_metadata, set_threads, true_transitions, write_json
+from crar_envs import SimpleMazeEnv
+from crar_envs.grid import AGENT
 
-matplotlib.use("Agg")  # no display needed
+from sb3_crar.exploration import novelty, novelty_plan
+from sb3_crar.metrics import encode_observations, predicted_next_states, transition_accuracy
+from sb3_crar.offline import collect_random_transitions
+from sb3_crar.paper import EXPLORATION
+from sb3_crar.plotting import abstract_state_figure, save_figure
+from sb3_crar.policies import CRARPolicy
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch as th  # noqa: E402
-from crar_envs import SimpleMazeEnv  # noqa: E402
-from crar_envs.grid import AGENT  # noqa: E402
-from simple_maze import make_model  # noqa: E402  (examples/ is the script's folder, on sys.path)
-
-from sb3_crar.exploration import novelty, novelty_plan  # noqa: E402
-from sb3_crar.metrics import encode_observations, predicted_next_states, transition_accuracy  # noqa: E402
-from sb3_crar.offline import collect_random_transitions  # noqa: E402
-from sb3_crar.plotting import abstract_state_figure  # noqa: E402
-from sb3_crar.policies import CRARPolicy  # noqa: E402
+#: The ``--quick`` run.
+QUICK = dict(gradient_steps=3000)
+OUTPUT_DIR = "results/exploration"
 
 Cell = tuple[int, int]
 
@@ -147,30 +143,27 @@ def summarize(episodes: list[list[Cell]], top_rows: set[int]) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--gradient-steps", type=int, default=100_000)
-    parser.add_argument("--transitions", type=int, default=5000)
+    parser.add_argument("--gradient-steps", type=int, default=EXPLORATION.run["gradient_steps"])
+    parser.add_argument("--transitions", type=int, default=EXPLORATION.run["transitions"])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--quick", action="store_true", help="3000 gradient steps")
+    add_common_arguments(parser, OUTPUT_DIR, threads=0, quick=f"{QUICK['gradient_steps']} gradient steps")
     parser.add_argument("--top-rows", type=int, nargs="+", default=[1, 2], help="grid rows of the unexplored top part")
     parser.add_argument("--explore-steps", type=int, default=100, help="steps per exploration episode")
     parser.add_argument("--episodes", type=int, default=10, help="exploration episodes per policy")
     parser.add_argument("--depth", type=int, default=3, help="length of the novelty planner's action sequences")
     parser.add_argument("--along-path", action="store_true", help="score a sequence by its most novel predicted state")
     parser.add_argument("--epsilon", type=float, default=0.1, help="random-action probability of novelty_epsilon")
-    parser.add_argument("--output-dir", default=None)
     args = parser.parse_args()
-    if args.quick:
-        args.gradient_steps = 3000
-    out = Path(args.output_dir or ("results/exploration_quick" if args.quick else "results/exploration"))
+    apply_quick(args, QUICK, OUTPUT_DIR)
+    out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
-    if args.threads > 0:
-        th.set_num_threads(args.threads)
+    set_threads(args.threads)
+    meta = run_metadata()
     top_rows = set(args.top_rows)
     run_start = time.perf_counter()
 
     # 1. Data: random transitions, none into the top part.
-    model = make_model(args.seed, args.transitions)  # the settings of examples/simple_maze.py
+    model = make_model(EXPLORATION, args.seed, args.transitions)
     counts = {"steps": 0, "rejected": 0}
 
     def accept(info: dict[str, Any]) -> bool:
@@ -222,18 +215,12 @@ def main() -> None:
         print(name, {k: v for k, v in policies[name].items() if k.endswith("mean") or k == "reach_fraction"}, flush=True)
 
     # The model's predicted transitions against the true ones, on the seen cells and at the doorway.
-    all_obs, states = maze.enumerate_states()
+    all_obs, states, next_index, _ = true_transitions(maze)
     unseen = np.array([row in top_rows for row in states[:, 0]])
     x_all = th.as_tensor(encode_observations(policy, all_obs), device=policy.device)
-    index = {tuple(s): i for i, s in enumerate(states.tolist())}
-    next_index = np.zeros((len(states), n_actions), dtype=int)
-    for i, state in enumerate(states.tolist()):
-        for action in range(n_actions):
-            maze.set_state(tuple(state))
-            next_index[i, action] = index[tuple(maze.step(action)[4]["agent_pos"])]
     predicted = np.stack([predicted_next_states(policy, all_obs, a) for a in range(n_actions)], axis=1)  # (N, A, 2)
     x_np = x_all.cpu().numpy()
-    door = index[SimpleMazeEnv.DOORWAY]
+    door = states.tolist().index(list(SimpleMazeEnv.DOORWAY))
     model_check = {
         "transition_accuracy_seen": transition_accuracy(
             predicted[~unseen].reshape(-1, 2), x_np, next_index[~unseen].reshape(-1)
@@ -255,16 +242,13 @@ def main() -> None:
     ax = fig.axes[0]
     ax.plot(path[:, 0], path[:, 1], color="k", linewidth=1.2, marker=".", markersize=4, label="novelty episode 1")
     ax.legend(loc="best", fontsize=8)
-    figure = out / "abstract_states.png"
-    fig.savefig(figure, dpi=110)
-    plt.close(fig)
+    figure = save_figure(fig, out / "abstract_states.png")
 
     results: dict[str, Any] = {
-        "command": shlex.join(["python", "examples/exploration.py", *sys.argv[1:]]),
+        **meta,
         "seed": args.seed,
         "transitions": args.transitions,
         "gradient_steps": args.gradient_steps,
-        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
         "top_rows": sorted(top_rows),
         "explore_steps": args.explore_steps,
         "episodes": args.episodes,
@@ -286,7 +270,7 @@ def main() -> None:
         "run_wall_seconds": round(time.perf_counter() - run_start, 1),
         "figure": str(figure),
     }
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    write_json(out / "results.json", results)
 
 
 if __name__ == "__main__":

@@ -33,16 +33,17 @@ import argparse
 import time
 from pathlib import Path
 
+import common
 import gymnasium as gym
 import numpy as np
 import torch as th
 from common import KEY_MAZE_TEST_SEED, add_common_arguments, run_metadata, set_threads, write_json
 from key_maze_diagnostics import diagnose
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_crar import CRAR
 from sb3_crar.offline import collect_random_transitions
+from sb3_crar.paper import KEY_MAZE
 from sb3_crar.planning import plan, resolve_branching
 
 DEPTHS = (0, 1, 3, 6)
@@ -182,26 +183,15 @@ class ScoreCallback(BaseCallback):
 
 def make_model(kind: str, seed: int, buffer_size: int) -> CRAR:
     """
-    The CRAR agent or the DDQN-only baseline, with the paper's key-maze settings (appendix; constant learning rate).
+    The CRAR agent or the DDQN-only baseline, with the paper's key-maze settings (``sb3_crar.paper.KEY_MAZE``).
 
     :param kind: ``"crar"`` or ``"ddqn"``
     :param seed: the run's seed
     :param buffer_size: replay buffer size (the number of random transitions)
     :return: the agent, its buffer empty
     """
-    return CRAR(
-        "CnnPolicy",
-        make_vec_env("CRAR/KeyMaze-v0", n_envs=1, seed=seed, env_kwargs=dict(max_episode_steps=None)),
-        buffer_size=buffer_size,
-        learning_rate=5e-4,
-        batch_size=32,
-        gamma=0.9,
-        target_update_interval=1000,
-        loss_weights={"successive_pairs": 1.0} if kind == "crar" else DDQN_WEIGHTS,
-        planning_depth=0,
-        policy_kwargs=dict(latent_channels=3),
-        seed=seed,
-    )
+    loss_weights = {} if kind == "crar" else DDQN_WEIGHTS  # updates the paper's weights (β = 1)
+    return common.make_model(KEY_MAZE, seed, buffer_size, planning_depth=0, loss_weights=loss_weights)
 
 
 def run(kind: str, seed: int, args: argparse.Namespace) -> dict:

@@ -14,8 +14,11 @@ to a key (or takes one). Reported per agent and per set of mazes:
   transitions with ρ > 0.45 (halfway), ``false_key_rate``: the same fraction among the others (CRAR only: DDQN
   has no trained model, so its planned action is not measured either).
 
-Training mazes are the first mazes the training environment drew (seed ``--train-seed``, as in
-``examples/key_maze.py``); held-out mazes are the first test mazes of ``examples/key_maze.py`` (seed 10000).
+Training mazes are the first mazes the training environment drew (the agent's seed, from its file name, as in
+``examples/key_maze.py``); held-out mazes are the first test mazes of ``examples/key_maze.py`` (seed
+``common.TEST_SEED``). The agents are the files ``<kind>_seed<k>.zip`` of ``--results-dir`` and of its ``agents/``
+folder (where ``examples/key_maze.py --save-agents`` writes them); the measures go to
+``<results-dir>/diagnostics.json``.
 
     python examples/key_maze_diagnostics.py --results-dir results/key_maze
 """
@@ -28,7 +31,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch as th
-from common import KEY_MAZE_TEST_SEED as TEST_SEED  # examples/ is the script's folder, on sys.path
+from common import TEST_SEED, add_common_arguments, run_metadata, set_threads, write_json
 from crar_envs.grid import move
 
 from sb3_crar import CRAR
@@ -132,16 +135,28 @@ def diagnose(model: CRAR, seed: int, n_mazes: int, with_model: bool) -> dict[str
     return result
 
 
+def saved_agents(folder: Path) -> list[Path]:
+    """
+    The saved agents of an experiment's folder: ``<kind>_seed<k>.zip`` in it and in its ``agents/`` folder.
+
+    :param folder: the experiment's results folder
+    :return: the files, sorted
+    """
+    return sorted([*folder.glob("*_seed*.zip"), *(folder / "agents").glob("*_seed*.zip")])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--results-dir", default="results/key_maze", help="folder with the agents <kind>_seed<k>.zip")
+    parser.add_argument(
+        "--results-dir", default="results/key_maze", help="folder with the agents <kind>_seed<k>.zip (or in its agents/)"
+    )
     parser.add_argument("--mazes", type=int, default=20, help="mazes per set")
-    parser.add_argument("--threads", type=int, default=1)
+    add_common_arguments(parser)
     args = parser.parse_args()
-    th.set_num_threads(args.threads)
+    set_threads(args.threads)
     folder = Path(args.results_dir)
-    report: dict = {"command": f"python examples/key_maze_diagnostics.py --results-dir {folder}", "mazes": args.mazes}
-    for path in sorted(folder.glob("*_seed*.zip")):
+    report: dict = {**run_metadata(), "mazes": args.mazes}
+    for path in saved_agents(folder):
         kind, seed = path.stem.split("_seed")
         model = CRAR.load(path, device="cpu")
         report[path.stem] = {
@@ -149,7 +164,7 @@ def main() -> None:
             "held_out_mazes": diagnose(model, TEST_SEED, args.mazes, with_model=kind == "crar"),
         }
         print(path.stem, json.dumps(report[path.stem], indent=1), flush=True)
-    (folder / "diagnostics.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_json(folder / "diagnostics.json", report)
 
 
 if __name__ == "__main__":

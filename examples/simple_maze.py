@@ -19,21 +19,18 @@ Results in ``results/simple_maze[_quick]/``.
 """
 
 import argparse
-import json
-import subprocess
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch as th
-from stable_baselines3.common.env_util import make_vec_env
+from common import add_common_arguments, apply_quick, make_model, run_metadata, set_threads, true_transitions, write_json
+from crar_envs import SimpleMazeEnv
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_crar import CRAR
 from sb3_crar.metrics import encode_observations, predicted_next_states, spread, transition_accuracy, trustworthiness
 from sb3_crar.offline import collect_random_transitions
+from sb3_crar.paper import SIMPLE_MAZE
 from sb3_crar.plotting import save_abstract_state_figure
 
 NO_LD = {"random_pairs": 0.0, "successive_pairs": 0.0, "ball": 0.0}
@@ -43,54 +40,21 @@ VARIANTS: dict[str, dict] = {
     "no_Ld": {"loss_weights": NO_LD},
     "autoencoder": {"loss_weights": {**NO_LD, "reconstruction": 1.0}},
 }
-
-
-def make_model(seed: int, buffer_size: int, **kwargs: Any) -> CRAR:
-    """
-    CRAR with the paper's simple-maze settings (appendix): a 2-D abstract state, learning rate 5e-4 decreased by 10 %
-    every 2000 gradient steps, batch 32, on ``CRAR/SimpleMaze-v0`` (500-step episodes from the doorway).
-
-    :param seed: seed of the agent and of its environment
-    :param buffer_size: replay buffer size (the dataset's number of transitions)
-    :param kwargs: further CRAR arguments (e.g. ``loss_weights``)
-    :return: the agent
-    """
-    env = make_vec_env("CRAR/SimpleMaze-v0", n_envs=1, seed=seed, env_kwargs=dict(max_episode_steps=500))
-    return CRAR(
-        "CnnPolicy",
-        env,
-        buffer_size=buffer_size,
-        learning_rate=5e-4,
-        lr_decay_factor=0.9,
-        lr_decay_interval=2000,
-        batch_size=32,
-        policy_kwargs=dict(latent_dim=2),
-        seed=seed,
-        **kwargs,
-    )
-
-
-def true_transitions(env: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
-    """
-    Every reachable state and, for each action, the index of its true next state.
-
-    :param env: the unwrapped SimpleMazeEnv
-    :return: observations ``(N, 1, 48, 48)``, true coordinates ``(N, 2)``, next-state indices ``(N, n_actions)``,
-        region labels
-    """
-    observations, states = env.enumerate_states()
-    index = {tuple(s): i for i, s in enumerate(states.tolist())}
-    next_index = np.zeros((len(states), env.action_space.n), dtype=int)
-    for i, state in enumerate(states.tolist()):
-        for action in range(env.action_space.n):
-            env.set_state(tuple(state))
-            _, _, _, _, info = env.step(action)
-            next_index[i, action] = index[tuple(info["agent_pos"])]
-    labels = [env.region(r, c) for r, c in states.tolist()]
-    return observations, states, next_index, labels
+#: The ``--quick`` run.
+QUICK = dict(gradient_steps=3000)
+OUTPUT_DIR = "results/simple_maze"
 
 
 def evaluate(model: CRAR, observations: np.ndarray, states: np.ndarray, next_index: np.ndarray) -> dict[str, float]:
+    """
+    How well the abstract states keep the maze's layout.
+
+    :param model: the trained agent
+    :param observations: every reachable state's observation
+    :param states: their true coordinates
+    :param next_index: the index of each state's true next state, per action (see ``common.true_transitions``)
+    :return: trustworthiness, transition accuracy and spread
+    """
     x = encode_observations(model.policy, observations)
     predicted = np.concatenate([predicted_next_states(model.policy, observations, a) for a in range(next_index.shape[1])])
     return {
@@ -102,39 +66,32 @@ def evaluate(model: CRAR, observations: np.ndarray, states: np.ndarray, next_ind
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--gradient-steps", type=int, default=100_000)
-    parser.add_argument("--transitions", type=int, default=5000)
+    parser.add_argument("--gradient-steps", type=int, default=SIMPLE_MAZE.run["gradient_steps"])
+    parser.add_argument("--transitions", type=int, default=SIMPLE_MAZE.run["transitions"])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument(
         "--stop-gradient-next", action="store_true", help="e(s') without gradient in L_tau and L'_d1 (beyond the paper)"
     )
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--quick", action="store_true", help="3000 gradient steps per variant")
-    parser.add_argument("--output-dir", default=None)
+    add_common_arguments(parser, OUTPUT_DIR, threads=0, quick=f"{QUICK['gradient_steps']} gradient steps per variant")
     args = parser.parse_args()
-    if args.quick:
-        args.gradient_steps = 3000
-    out = Path(args.output_dir or ("results/simple_maze_quick" if args.quick else "results/simple_maze"))
+    apply_quick(args, QUICK, OUTPUT_DIR)
+    out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
-    if args.threads > 0:
-        th.set_num_threads(args.threads)
+    set_threads(args.threads)
 
-    results: dict = {
-        "command": "python examples/simple_maze.py"
-        + (" --quick" if args.quick else f" --gradient-steps {args.gradient_steps}"),
-        "argv": [Path(sys.executable).name, *sys.argv],
+    results: dict[str, Any] = {
+        **run_metadata(),
         "seed": args.seed,
         "stop_gradient_next": args.stop_gradient_next,
         "transitions": args.transitions,
         "gradient_steps": args.gradient_steps,
-        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
         "variants": {},
     }
     dataset = out / "dataset.pkl"
     for name in args.variants:
         extra = VARIANTS[name]
-        model = make_model(args.seed, args.transitions, stop_gradient_next=args.stop_gradient_next, **extra)
+        model = make_model(SIMPLE_MAZE, args.seed, args.transitions, stop_gradient_next=args.stop_gradient_next, **extra)
         env = model.get_env()
         if dataset.exists():
             model.load_replay_buffer(dataset)
@@ -143,6 +100,7 @@ def main() -> None:
             model.save_replay_buffer(dataset)
         assert isinstance(env, DummyVecEnv)
         maze = env.envs[0].unwrapped
+        assert isinstance(maze, SimpleMazeEnv)
         observations, states, next_index, labels = true_transitions(maze)
         start = time.perf_counter()
         model.learn_offline(args.gradient_steps)
@@ -154,7 +112,7 @@ def main() -> None:
         results["variants"][name] = {**metrics, "train_wall_seconds": round(seconds, 1), "figure": str(figure)}
         print(name, {k: round(v, 3) for k, v in metrics.items()}, f"{seconds:.0f} s", flush=True)
     dataset.unlink()
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    write_json(out / "results.json", results)
 
 
 if __name__ == "__main__":

@@ -33,43 +33,38 @@ in a few thousand gradient steps (about a quarter of an hour on one CPU thread):
 """
 
 import argparse
-import json
-import platform
-import subprocess
-import sys
+import shlex
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+import torch as th
+from common import TEST_SEED, add_common_arguments, apply_quick, make_model, run_metadata, set_threads, write_json
+from crar_envs import NegativeImage
+from crar_envs.wrappers import negative
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv
 
-matplotlib.use("Agg")
+from sb3_crar import CRAR
+from sb3_crar.offline import collect_random_transitions
+from sb3_crar.paper import CATCHER, TRANSFER
+from sb3_crar.plotting import new_figure, save_figure
+from sb3_crar.transfer import fit_encoder, negate_replay_buffer
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch as th  # noqa: E402
-from crar_envs import NegativeImage  # noqa: E402
-from crar_envs.wrappers import negative  # noqa: E402
-from stable_baselines3.common.buffers import ReplayBuffer  # noqa: E402
-from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
-from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
-from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
-from stable_baselines3.common.vec_env import VecEnv  # noqa: E402
-
-from sb3_crar import CRAR  # noqa: E402
-from sb3_crar.offline import collect_random_transitions  # noqa: E402
-from sb3_crar.transfer import fit_encoder, negate_replay_buffer  # noqa: E402
-
-KEY_MAZE = "CRAR/KeyMaze-v0"
-CATCHER = "CRAR/Catcher-v0"
-#: Seed of the test episodes (held-out mazes on the key maze), the same at every scoring.
-TEST_SEED = 10_000
+KEY_MAZE = TRANSFER.env_id
+CATCHER_ID = CATCHER.env_id
 #: The transfer procedure of the paper: 100 image pairs, 80 to train on, 20 held out; learning rate 5e-4.
-FIT_IMAGES, FIT_TRAIN, FIT_LEARNING_RATE = 100, 80, 5e-4
+FIT_IMAGES, FIT_TRAIN = TRANSFER.run["fit_images"], TRANSFER.run["fit_train"]
+FIT_LEARNING_RATE = TRANSFER.run["fit_learning_rate"]
 #: The ``--quick`` run: the catcher.
-QUICK = dict(env=CATCHER, transitions=20_000, gradient_steps=3000, after_steps=1000, eval_freq=250, eval_episodes=100)
+QUICK = dict(env=CATCHER_ID, transitions=20_000, gradient_steps=3000, after_steps=1000, eval_freq=250, eval_episodes=100)
+OUTPUT_DIR = "results/transfer"
 
 
 def make_env(env_id: str, seed: int, negative_images: bool = False, test: bool = False) -> VecEnv:
@@ -83,15 +78,19 @@ def make_env(env_id: str, seed: int, negative_images: bool = False, test: bool =
         are taken, as in ``examples/key_maze.py``)
     :return: the vectorized environment
     """
-    env_kwargs = {"max_episode_steps": 50 if test else None} if env_id == KEY_MAZE else None
+    if env_id == KEY_MAZE:
+        env_kwargs = {"max_episode_steps": TRANSFER.run["test_episode_steps"]} if test else TRANSFER.env_kwargs
+    else:
+        env_kwargs = None
     wrapper = NegativeImage if negative_images else None
     return make_vec_env(env_id, n_envs=1, seed=seed, env_kwargs=env_kwargs, wrapper_class=wrapper)
 
 
-def make_model(env_id: str, seed: int, buffer_size: int, depth: int) -> CRAR:
+def build_model(env_id: str, seed: int, buffer_size: int, depth: int) -> CRAR:
     """
-    CRAR with the settings of ``examples/key_maze.py`` (structured 3x8x8 abstract state, β = 1) or of
-    ``examples/catcher.py`` (3-D abstract state, learning rate x 0.9 every 2000 gradient steps).
+    CRAR with the paper's settings: on the key maze those of the key maze (``sb3_crar.paper.TRANSFER``: structured
+    3x8x8 abstract state, β = 1, constant learning rate), on the catcher those of the catcher
+    (``sb3_crar.paper.CATCHER``: 3-D abstract state, learning rate x 0.9 every 2000 gradient steps).
 
     :param env_id: the environment
     :param seed: seed of the agent and of its data-collection environment
@@ -99,22 +98,8 @@ def make_model(env_id: str, seed: int, buffer_size: int, depth: int) -> CRAR:
     :param depth: planning depth D used to act
     :return: the agent
     """
-    if env_id == KEY_MAZE:
-        kwargs: dict[str, Any] = dict(loss_weights={"successive_pairs": 1.0}, policy_kwargs=dict(latent_channels=3))
-    else:
-        kwargs = dict(lr_decay_factor=0.9, lr_decay_interval=2000, policy_kwargs=dict(latent_dim=3))
-    return CRAR(
-        "CnnPolicy",
-        make_env(env_id, seed),
-        buffer_size=buffer_size,
-        learning_rate=5e-4,
-        batch_size=32,
-        gamma=0.9,
-        target_update_interval=1000,
-        planning_depth=depth,
-        seed=seed,
-        **kwargs,
-    )
+    experiment = TRANSFER if env_id == KEY_MAZE else CATCHER
+    return make_model(experiment, seed, buffer_size, env=make_env(env_id, seed), planning_depth=depth)
 
 
 def score(model: CRAR, env_id: str, negative_images: bool, n_episodes: int) -> float:
@@ -134,7 +119,7 @@ def score(model: CRAR, env_id: str, negative_images: bool, n_episodes: int) -> f
     state, exploration = np.random.get_state(), model.exploration_rate
     np.random.seed(TEST_SEED)
     model.action_space.seed(TEST_SEED)
-    model.exploration_rate = 0.1 if env_id == KEY_MAZE else 0.0
+    model.exploration_rate = TRANSFER.run["test_epsilon"] if env_id == KEY_MAZE else 0.0
     try:
         returns, _ = evaluate_policy(
             model, env, n_eval_episodes=n_episodes, deterministic=env_id != KEY_MAZE, return_episode_rewards=True
@@ -144,7 +129,7 @@ def score(model: CRAR, env_id: str, negative_images: bool, n_episodes: int) -> f
         model.exploration_rate = exploration
         env.close()
     values = np.asarray(returns, dtype=float)
-    return float(np.mean(values > 0) if env_id == CATCHER else np.mean(values))
+    return float(np.mean(values > 0) if env_id == CATCHER_ID else np.mean(values))
 
 
 class ScoreCallback(BaseCallback):
@@ -197,27 +182,29 @@ def distinct_observations(buffer: ReplayBuffer, n: int, rng: np.random.Generator
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", choices=[KEY_MAZE, CATCHER], default=KEY_MAZE)
-    parser.add_argument("--transitions", type=int, default=200_000, help="random transitions in the replay buffer")
-    parser.add_argument("--gradient-steps", type=int, default=500_000, help="gradient steps before the switch")
-    parser.add_argument("--after-steps", type=int, default=500_000, help="gradient steps on negative images, per arm")
-    parser.add_argument("--eval-freq", type=int, default=2000, help="gradient steps between two scores")
+    parser.add_argument("--env", choices=[KEY_MAZE, CATCHER_ID], default=KEY_MAZE)
+    parser.add_argument(
+        "--transitions", type=int, default=TRANSFER.run["transitions"], help="random transitions in the replay buffer"
+    )
+    parser.add_argument(
+        "--gradient-steps", type=int, default=TRANSFER.run["gradient_steps"], help="gradient steps before the switch"
+    )
+    parser.add_argument(
+        "--after-steps", type=int, default=TRANSFER.run["after_steps"], help="gradient steps on negative images, per arm"
+    )
+    parser.add_argument("--eval-freq", type=int, default=TRANSFER.run["eval_freq"], help="gradient steps between two scores")
     parser.add_argument("--eval-episodes", type=int, default=None, help="episodes per score (20 key maze, 100 catcher)")
     parser.add_argument("--depth", type=int, default=0, help="planning depth D the agent acts with (0: greedy)")
     parser.add_argument("--fit-epochs", type=int, default=200, help="passes over the 80 training images of the fit")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--quick", action="store_true", help=f"the catcher: {QUICK}")
-    parser.add_argument("--output-dir", default=None, help="default: results/transfer[_quick]")
+    add_common_arguments(parser, OUTPUT_DIR, threads=0, quick=f"the catcher: {QUICK}")
     args = parser.parse_args()
-    if args.quick:
-        for key, value in QUICK.items():
-            setattr(args, key, value)
+    apply_quick(args, QUICK, OUTPUT_DIR)
     if args.eval_episodes is None:
         args.eval_episodes = 20 if args.env == KEY_MAZE else 100
-    if args.threads > 0:
-        th.set_num_threads(args.threads)
-    out = Path(args.output_dir or ("results/transfer_quick" if args.quick else "results/transfer"))
+    set_threads(args.threads)
+    meta = run_metadata()
+    out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     wall: dict[str, float] = {}
@@ -226,7 +213,7 @@ def main() -> None:
         return lambda agent: score(agent, args.env, negative_images, args.eval_episodes)
 
     # phase 1: the original images
-    model = make_model(args.env, args.seed, args.transitions, args.depth)
+    model = build_model(args.env, args.seed, args.transitions, args.depth)
     collect_random_transitions(model, args.transitions)
     buffer = model.replay_buffer
     assert buffer is not None
@@ -287,7 +274,8 @@ def main() -> None:
         else f"catch rate over {args.eval_episodes} deterministic test episodes"
     )
     results = {
-        "command": " ".join(["python", "examples/transfer.py", *sys.argv[1:]]),
+        "command": shlex.join(meta["argv"]),
+        **meta,
         "env": args.env,
         "seed": args.seed,
         "transitions": args.transitions,
@@ -301,24 +289,23 @@ def main() -> None:
         "phase1": phase1,
         "arms": arms,
         "wall_seconds": {k: round(v, 1) for k, v in wall.items()},
-        "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads",
-        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
     }
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    write_json(out / "results.json", results)
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = new_figure(figsize=(7, 4.5))
+    ax = fig.subplots()
     curves = [("phase 1, original images", phase1, "black"), ("without transfer", arms["without"], "C3")]
     curves.append(("with transfer (encoder fitted)", arms["with"], "C0"))
     for label, rows, color in curves:
         ax.plot([r["gradient_steps"] for r in rows], [r["score"] for r in rows], marker=".", label=label, color=color)
     ax.axvline(args.gradient_steps, color="grey", linestyle="--", label="switch to negative images")
     ax.set_xlabel("gradient steps")
-    ax.set_ylabel("catch rate" if args.env == CATCHER else "score (mean return, held-out mazes)")
+    ax.set_ylabel("catch rate" if args.env == CATCHER_ID else "score (mean return, held-out mazes)")
     title = f"{args.env}: transfer to negative images ({args.transitions} random transitions, seed {args.seed})"
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "scores.png", dpi=110)
+    save_figure(fig, out / "scores.png")
     for name, rows in arms.items():
         print(f"{name}: right after the switch {rows[0]['score']:.3f}, at the end {rows[-1]['score']:.3f}")
     print(f"total wall time {wall['total']:.0f} s; results in {out}")

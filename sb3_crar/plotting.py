@@ -2,24 +2,50 @@
 Abstract-state figures (the paper's Figs. 4, 6 and 7): every reachable state's abstract state, coloured by its true
 state, with the predicted transition of each action drawn as a segment and, in a second panel, the estimated value
 max_a Q(x, a) as colour. 2-D and 3-D abstract states; also a callback that logs the figure to TensorBoard.
+
+The figures are drawn on matplotlib's Agg canvas directly (:class:`matplotlib.figure.Figure`, not ``pyplot``): no
+display is needed, and importing this module leaves matplotlib's backend as the user set it.
 """
 
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+import torch as th
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Figure as LoggerFigure
 
-matplotlib.use("Agg")  # no display needed
+from sb3_crar.metrics import encode_observations, predicted_next_states
+from sb3_crar.policies import CRARPolicy
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch as th  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
-from stable_baselines3.common.logger import Figure as LoggerFigure  # noqa: E402
 
-from sb3_crar.metrics import encode_observations, predicted_next_states  # noqa: E402
-from sb3_crar.policies import CRARPolicy  # noqa: E402
+def new_figure(**kwargs: Any) -> Figure:
+    """
+    A figure on its own Agg canvas, outside ``pyplot`` (so nothing needs closing and the global backend is untouched).
+
+    :param kwargs: keyword arguments of :class:`matplotlib.figure.Figure` (e.g. ``figsize``)
+    :return: the figure
+    """
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
+    """
+    Write a figure to a PNG file, creating its folder.
+
+    :param fig: the figure
+    :param path: the PNG path
+    :param dpi: resolution
+    :return: the path
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    return path
 
 
 def _scatter(ax: Any, points: np.ndarray, **kwargs: Any) -> Any:
@@ -56,7 +82,7 @@ def abstract_state_figure(
         raise ValueError(f"policy: the abstract state needs at least 2 features to plot, got {x.shape[1]}")
     projection = "3d" if n_dims == 3 else None
     n_panels = 2 if show_values else 1
-    fig = plt.figure(figsize=(5.5 * n_panels, 5))
+    fig = new_figure(figsize=(5.5 * n_panels, 5))
     labels = np.asarray(labels)
     ax = fig.add_subplot(1, n_panels, 1, projection=projection)
     for i, category in enumerate(dict.fromkeys(labels.tolist())):
@@ -90,12 +116,7 @@ def save_abstract_state_figure(path: str | Path, *args, **kwargs) -> Path:
     :param kwargs: keyword arguments of :func:`abstract_state_figure`
     :return: the path
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig = abstract_state_figure(*args, **kwargs)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(abstract_state_figure(*args, **kwargs), path)
 
 
 class AbstractStatePlotCallback(BaseCallback):

@@ -12,6 +12,7 @@ The policy exposes the paper's functions by name (:meth:`CRARPolicy.encode`, :me
 only call those.
 """
 
+import inspect
 from collections.abc import Iterator
 from typing import Any
 
@@ -78,18 +79,23 @@ def create_mlp(input_dim: int, hidden: list[int], output_dim: int, activation_fn
     return MLP(*layers)
 
 
+#: One layer of a convolution stack: ``(channels, kernel_size)`` ("same" padding, stride 1),
+#: ``(channels, kernel_size, stride)`` (no padding) or ``"poolK"`` (a max-pooling of size K).
+ConvSpec = tuple[int, int] | tuple[int, int, int] | str
+
 #: Activations that are non-decreasing, so that a max-pooling commutes with them.
 MONOTONE_ACTIVATIONS: tuple[type[nn.Module], ...] = (nn.Tanh, nn.ReLU, nn.Sigmoid, nn.ELU, nn.LeakyReLU, nn.Identity)
 
 
-def conv_stack(in_channels: int, spec: list[tuple[int, int] | str], activation_fn: type[nn.Module] = nn.Tanh) -> nn.Sequential:
+def conv_stack(in_channels: int, spec: list[ConvSpec], activation_fn: type[nn.Module] = nn.Tanh) -> nn.Sequential:
     """
-    Convolutions with "same" padding and stride 1, each followed by ``activation_fn``; ``"pool2"``/``"pool3"`` entries
-    are max-poolings of that size. A pooling that follows a monotone activation is applied before it (the same
-    function, computed on fewer elements); the convolutions' indices in the ``nn.Sequential`` do not change.
+    Convolutions, each followed by ``activation_fn``: ``(channels, kernel_size)`` has "same" padding and stride 1 (the
+    paper's), ``(channels, kernel_size, stride)`` no padding and that stride (NatureCNN's); ``"pool2"``/``"pool3"``
+    entries are max-poolings of that size. A pooling that follows a monotone activation is applied before it (the
+    same function, computed on fewer elements); the convolutions' indices in the ``nn.Sequential`` do not change.
 
     :param in_channels: input channels
-    :param spec: list of ``(channels, kernel_size)`` or ``"poolK"``
+    :param spec: list of ``(channels, kernel_size)``, ``(channels, kernel_size, stride)`` or ``"poolK"``
     :param activation_fn: activation after each convolution
     :return: the network
     """
@@ -104,6 +110,10 @@ def conv_stack(in_channels: int, spec: list[tuple[int, int] | str], activation_f
                 layers.insert(len(layers) - 1, pool)
             else:
                 layers.append(pool)
+        elif len(item) == 3:  # strided, no padding (NatureCNN's convolutions)
+            out, kernel, stride = item
+            layers += [nn.Conv2d(channels, out, kernel, stride=stride), activation_fn()]
+            channels = out
         else:
             out, kernel = item
             if kernel % 2 == 0:  # "same" padding of an even kernel: one more row/column after than before
@@ -117,11 +127,16 @@ def conv_stack(in_channels: int, spec: list[tuple[int, int] | str], activation_f
 
 
 #: The paper's encoder trunk: Conv 8 (2x2), Conv 16 (2x2), MaxPool 2, Conv 32 (3x3), MaxPool 3.
-ENCODER_CONVS: list[tuple[int, int] | str] = [(8, 2), (16, 2), "pool2", (32, 3), "pool3"]
+ENCODER_CONVS: list[ConvSpec] = [(8, 2), (16, 2), "pool2", (32, 3), "pool3"]
+#: NatureCNN's strided trunk (Mnih et al., 2015): Conv 32 (8x8, stride 4), Conv 64 (4x4, stride 2), Conv 64 (3x3,
+#: stride 1), no padding. Far fewer activations than the paper's stride-1 trunk on larger images (at least 36x36).
+NATURE_CONVS: list[ConvSpec] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)]
+#: The named encoder trunks of :class:`CRARCnnEncoder` (its ``convs`` argument).
+ENCODER_TRUNKS: dict[str, list[ConvSpec]] = {"paper": ENCODER_CONVS, "nature": NATURE_CONVS}
 #: The paper's convolutional head of the structured reward, discount and Q networks.
-HEAD_CONVS: list[tuple[int, int] | str] = [(16, 2), (32, 3), "pool2", (16, 2), (4, 1)]
+HEAD_CONVS: list[ConvSpec] = [(16, 2), (32, 3), "pool2", (16, 2), (4, 1)]
 #: The paper's structured transition network (followed by a linear 1x1 convolution to the latent channels).
-TRANSITION_CONVS: list[tuple[int, int] | str] = [(16, 1), (32, 2), (64, 3), (32, 2), (16, 1)]
+TRANSITION_CONVS: list[ConvSpec] = [(16, 1), (32, 2), (64, 3), (32, 2), (16, 1)]
 
 
 def _conv_output_shape(net: nn.Module, shape: tuple[int, ...]) -> tuple[int, ...]:
@@ -143,24 +158,90 @@ class _ToContiguous(th.autograd.Function):
         return grad.contiguous(memory_format=th.channels_last)
 
 
+#: Number of features of a vector abstract state when neither ``latent_dim`` nor ``features_dim`` is given.
+DEFAULT_LATENT_DIM = 3
+
+
+def agreed_latent_dim(**given: int | None) -> int | None:
+    """
+    The one number of abstract-state features that several names give (``latent_dim`` and its alias
+    ``features_dim``): each given value must be an integer >= 1, and all the given ones must agree.
+
+    :param given: name of the parameter (as the error message calls it) -> its value, or None when not given
+    :return: the agreed value, or None when none is given
+    :raises ValueError: naming the parameter of a bad value, or both parameters when two values differ
+    """
+    named = {name: value for name, value in given.items() if value is not None}
+    for name, value in named.items():
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name}: the abstract state needs at least one feature (an integer >= 1), got {value!r}")
+    values = {int(value) for value in named.values()}
+    if len(values) > 1:
+        shown = " and ".join(f"{name}={value!r}" for name, value in named.items())
+        raise ValueError(
+            f"{shown} disagree: both give the number of abstract-state features; pass only one of them (or the same value)"
+        )
+    return values.pop() if values else None
+
+
+def encoder_trunk(convs: str | list[ConvSpec] | None) -> list[ConvSpec]:
+    """
+    The layers of :class:`CRARCnnEncoder`'s convolutional trunk.
+
+    :param convs: None or ``"paper"`` (:data:`ENCODER_CONVS`, stride 1), ``"nature"`` (:data:`NATURE_CONVS`, strided)
+        or an explicit list of :data:`ConvSpec`
+    :return: the list of layers
+    :raises ValueError: for any other value
+    """
+    if convs is None:
+        return ENCODER_CONVS
+    if isinstance(convs, str) and convs in ENCODER_TRUNKS:
+        return ENCODER_TRUNKS[convs]
+    if isinstance(convs, (list, tuple)) and convs and all(_is_conv_spec(item) for item in convs):
+        return [item if isinstance(item, str) else tuple(item) for item in convs]  # type: ignore[misc]
+    raise ValueError(
+        f"convs: expected None or 'paper' (the paper's stride-1 trunk), 'nature' (NatureCNN's strided convolutions) or "
+        f"a non-empty list of (channels, kernel_size), (channels, kernel_size, stride) and 'poolK' entries, got {convs!r}"
+    )
+
+
+def _is_conv_spec(item: Any) -> bool:
+    if isinstance(item, str):
+        return item.startswith("pool") and item[4:].isdigit() and int(item[4:]) >= 1
+    return (
+        isinstance(item, (list, tuple))
+        and len(item) in (2, 3)
+        and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1 for v in item)
+    )
+
+
 class CRARCnnEncoder(BaseFeaturesExtractor):
     """
     The paper's convolutional encoder e(s): images (channel-first, values in [0, 1] after SB3's preprocessing,
     rescaled here to [-1, 1] as in the paper) to an abstract state.
 
     :param observation_space: image observation space ``(C, H, W)``
-    :param latent_dim: number of features of a vector abstract state (ignored when ``latent_channels`` is set)
+    :param latent_dim: number of features of a vector abstract state (ignored when ``latent_channels`` is set;
+        default 3)
     :param latent_channels: if set, the abstract state is a structured ``latent_channels x h x w`` map
         (the conv trunk then a linear 1x1 convolution)
     :param net_arch: hidden sizes of the dense layers after the conv trunk (vector abstract state)
+    :param convs: the convolutional trunk: None or ``"paper"`` (the paper's, stride 1), ``"nature"`` (NatureCNN's
+        strided convolutions, with this encoder's tanh, for images of 36x36 pixels or more: several times cheaper on
+        large images), or a list
+        of ``(channels, kernel_size)`` ("same" padding, stride 1), ``(channels, kernel_size, stride)`` (no padding)
+        and ``"poolK"`` entries
+    :param features_dim: SB3's name for ``latent_dim`` (an alias: give either, or both with the same value)
     """
 
     def __init__(
         self,
         observation_space: spaces.Box,
-        latent_dim: int = 3,
+        latent_dim: int | None = None,
         latent_channels: int | None = None,
         net_arch: list[int] | None = None,
+        convs: str | list[ConvSpec] | None = None,
+        features_dim: int | None = None,
     ):
         shape = observation_space.shape
         if not isinstance(observation_space, spaces.Box) or shape is None or len(shape) != 3:
@@ -168,10 +249,18 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
                 f"observation_space: the CNN encoder expects image observations of shape (channels, height, width), "
                 f"got {observation_space}. Use 'MlpPolicy' for vector observations."
             )
-        if min(shape[1:]) < 6:
+        latent_dim = agreed_latent_dim(latent_dim=latent_dim, features_dim=features_dim) or DEFAULT_LATENT_DIM
+        spec = encoder_trunk(convs)
+        if convs in (None, "paper") and min(shape[1:]) < 6:
             raise ValueError(f"observation_space: images must be at least 6x6 for the encoder's poolings, got shape {shape}")
-        trunk = conv_stack(shape[0], ENCODER_CONVS)
-        trunk_shape = _conv_output_shape(trunk, shape)
+        trunk = conv_stack(shape[0], spec)
+        try:
+            trunk_shape = _conv_output_shape(trunk, shape)
+        except RuntimeError as error:  # a kernel larger than the (reduced) image
+            raise ValueError(
+                f"observation_space: images of shape {shape} are too small for the encoder's convolutions convs={convs!r} "
+                f"(NatureCNN's need at least 36x36): {error}"
+            ) from error
         if latent_channels is None:
             out_shape: tuple[int, ...] = (latent_dim,)
             head: nn.Module = nn.Sequential(
@@ -205,20 +294,23 @@ class CRARMlpEncoder(BaseFeaturesExtractor):
     A dense encoder e(s) for vector observations: Dense 200, 100, 50, 10 (tanh), then a linear layer to ``latent_dim``.
 
     :param observation_space: the (flattened) observation space
-    :param latent_dim: number of features of the abstract state
+    :param latent_dim: number of features of the abstract state (default 3)
     :param latent_channels: must be None (a structured abstract state needs the CNN encoder)
     :param net_arch: hidden sizes of the dense layers
+    :param features_dim: SB3's name for ``latent_dim`` (an alias: give either, or both with the same value)
     """
 
     def __init__(
         self,
         observation_space: spaces.Space,
-        latent_dim: int = 3,
+        latent_dim: int | None = None,
         latent_channels: int | None = None,
         net_arch: list[int] | None = None,
+        features_dim: int | None = None,
     ):
         if latent_channels is not None:
             raise ValueError("latent_channels: a structured abstract state needs 'CnnPolicy' (image observations)")
+        latent_dim = agreed_latent_dim(latent_dim=latent_dim, features_dim=features_dim) or DEFAULT_LATENT_DIM
         super().__init__(observation_space, latent_dim)
         n_input = int(spaces.utils.flatdim(observation_space))
         self.latent_shape: tuple[int, ...] = (latent_dim,)
@@ -228,6 +320,10 @@ class CRARMlpEncoder(BaseFeaturesExtractor):
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         return self.net(observations)
+
+
+#: The encoders that take ``latent_dim``, ``latent_channels`` and ``net_arch`` (their subclasses too).
+CRAR_ENCODERS: tuple[type[BaseFeaturesExtractor], ...] = (CRARCnnEncoder, CRARMlpEncoder)
 
 
 class ActionConditionedHead(nn.Module):
@@ -332,23 +428,93 @@ def make_q_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[int])
     return _structured_head(latent_shape, hidden, n_actions)
 
 
+def _sample_batch(space: spaces.Space, n: int) -> np.ndarray | dict[str, np.ndarray]:
+    """``n`` observations sampled from ``space``, stacked (per key for a ``Dict`` space)."""
+    samples = [space.sample() for _ in range(n)]
+    if isinstance(space, spaces.Dict):
+        return {key: np.stack([sample[key] for sample in samples]) for key in space.spaces}
+    return np.stack(samples)
+
+
+def _takes_argument(cls: type, name: str) -> bool:
+    """Whether ``cls(...)`` accepts the keyword argument ``name`` (explicitly or through ``**kwargs``)."""
+    try:
+        parameters = inspect.signature(cls).parameters
+    except (TypeError, ValueError):  # no signature to read: let the call decide
+        return True
+    return name in parameters or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())
+
+
+def parse_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> dict[str, list[int]]:
+    """
+    The parts of the architecture a user's ``net_arch`` sets.
+
+    :param net_arch: None; a list of hidden layer sizes, the Q head's (what ``net_arch`` means for SB3's DQN); or a
+        dict with keys among :data:`DEFAULT_NET_ARCH`, one list of hidden layer sizes per part
+    :return: part -> hidden layer sizes, only the parts given (a list gives ``{"q": net_arch}``)
+    :raises ValueError: for another type, an unknown key or a size that is not an integer >= 1
+    """
+    if net_arch is None:
+        return {}
+    if isinstance(net_arch, (list, tuple)):
+        parts = {"q": net_arch}
+    elif isinstance(net_arch, dict):
+        unknown = set(net_arch) - set(DEFAULT_NET_ARCH)
+        if unknown:
+            raise ValueError(f"net_arch: unknown keys {sorted(unknown)}; accepted keys are {sorted(DEFAULT_NET_ARCH)}")
+        parts = dict(net_arch)
+    else:
+        raise ValueError(
+            f"net_arch: expected a list of hidden layer sizes (the Q head's, as for DQN) or a dict with keys among "
+            f"{sorted(DEFAULT_NET_ARCH)}, got {net_arch!r}"
+        )
+    for part, sizes in parts.items():
+        if not isinstance(sizes, (list, tuple)) or not all(
+            isinstance(size, (int, np.integer)) and not isinstance(size, bool) and size >= 1 for size in sizes
+        ):
+            where = "net_arch" if isinstance(net_arch, (list, tuple)) else f"net_arch[{part!r}]"
+            raise ValueError(f"{where}: hidden layer sizes must be a list of integers >= 1, got {sizes!r}")
+    return {part: [int(size) for size in sizes] for part, sizes in parts.items()}
+
+
 class CRARPolicy(BasePolicy):
     """
     CRAR policy: encoder, transition, reward, discount and Q networks, plus a target encoder and Q network.
     Acting (``_predict``) plans in the abstract space with depth ``planning_depth`` (0: greedy in Q).
 
+    ``net_arch`` is read as for SB3's DQN when it is a list: ``net_arch=[64, 64]`` gives the Q head the hidden layers
+    [64, 64] (with a structured abstract state, the dense layers after the Q head's convolutions), every other part
+    keeping the paper's sizes. A dict sets any part: keys among ``encoder``, ``transition``, ``reward``,
+    ``discount``, ``q``, ``structured_head`` (the dense layers after the convolutions of the structured reward,
+    discount and, unless ``q`` is given, Q heads) and ``decoder``; missing keys take the paper's sizes
+    (:data:`DEFAULT_NET_ARCH`).
+
+    The encoder is the features extractor, any SB3 ``BaseFeaturesExtractor``:
+
+    - the CRAR encoders (:class:`CRARCnnEncoder`, :class:`CRARMlpEncoder` and their subclasses) get ``latent_dim``,
+      ``latent_channels``, ``net_arch["encoder"]`` and ``features_extractor_kwargs``, where ``features_dim`` is an
+      alias of ``latent_dim``;
+    - any other extractor (e.g. SB3's ``NatureCNN``) gets only ``features_extractor_kwargs``, plus
+      ``features_dim=latent_dim`` when ``latent_dim`` is given and ``features_dim`` is not; the vector abstract
+      state then has ``extractor.features_dim`` features. A structured abstract state (``latent_channels``) needs an
+      extractor that exposes ``latent_shape = (latent_channels, h, w)`` and returns ``(batch, latent_channels, h, w)``.
+
+    ``latent_dim`` and ``features_dim`` given with different values are refused. Images reach every extractor as
+    SB3's ``preprocess_obs`` leaves them (divided by 255 when ``normalize_images``, so in [0, 1]); the CRAR CNN
+    encoder rescales them to [-1, 1] itself.
+
     :param observation_space: Observation space
     :param action_space: Action space (Discrete)
     :param lr_schedule: Learning rate schedule (could be constant)
-    :param latent_dim: number of features of a vector abstract state
+    :param latent_dim: number of features of a vector abstract state (default: 3 with the CRAR encoders, the
+        extractor's ``features_dim`` with another extractor)
     :param latent_channels: if set, a structured abstract state with this many channels (``CnnPolicy`` only)
-    :param net_arch: hidden layer sizes per part, keys among ``encoder``, ``transition``, ``reward``, ``discount``,
-        ``q``, ``structured_head`` and ``decoder``; missing keys take the paper's sizes
+    :param net_arch: a list: the Q head's hidden layer sizes (as for DQN); a dict: hidden layer sizes per part
+        (see above); None: the paper's sizes
     :param planning_depth: planning depth D used to act
     :param planning_branching: actions expanded per tree level (see :func:`sb3_crar.planning.resolve_branching`)
-    :param features_extractor_class: the encoder class (a ``BaseFeaturesExtractor`` taking ``latent_dim``,
-        ``latent_channels`` and ``net_arch``)
-    :param features_extractor_kwargs: extra keyword arguments for the encoder
+    :param features_extractor_class: the encoder class, any ``BaseFeaturesExtractor`` (see above)
+    :param features_extractor_kwargs: keyword arguments for the encoder
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, RMSprop by default (as the paper)
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
@@ -363,9 +529,9 @@ class CRARPolicy(BasePolicy):
         observation_space: spaces.Space,
         action_space: spaces.Discrete,
         lr_schedule: Schedule,
-        latent_dim: int = 3,
+        latent_dim: int | None = None,
         latent_channels: int | None = None,
-        net_arch: dict[str, list[int]] | None = None,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
         planning_depth: int = 1,
         planning_branching: int | list[int] | None = None,
         features_extractor_class: type[BaseFeaturesExtractor] = CRARMlpEncoder,
@@ -378,17 +544,22 @@ class CRARPolicy(BasePolicy):
     ):
         if not isinstance(action_space, spaces.Discrete):
             raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
-        if not isinstance(latent_dim, (int, np.integer)) or latent_dim < 1:
-            raise ValueError(
-                f"latent_dim: the abstract state needs at least one feature (an integer >= 1), got {latent_dim!r}"
-            )
         if latent_channels is not None and (not isinstance(latent_channels, (int, np.integer)) or latent_channels < 1):
             raise ValueError(
                 f"latent_channels: must be None (vector abstract state) or an integer >= 1, got {latent_channels!r}"
             )
-        unknown = set(net_arch or {}) - set(DEFAULT_NET_ARCH)
-        if unknown:
-            raise ValueError(f"net_arch: unknown keys {sorted(unknown)}; accepted keys are {sorted(DEFAULT_NET_ARCH)}")
+        arch_parts = parse_net_arch(net_arch)
+        extractor_kwargs = dict(features_extractor_kwargs or {})
+        crar_encoder = issubclass(features_extractor_class, CRAR_ENCODERS)
+        aliases = {"latent_dim": latent_dim, "features_extractor_kwargs['features_dim']": extractor_kwargs.get("features_dim")}
+        if crar_encoder:
+            aliases["features_extractor_kwargs['latent_dim']"] = extractor_kwargs.get("latent_dim")
+        agreed = agreed_latent_dim(**aliases)
+        if not crar_encoder and latent_dim is not None and not _takes_argument(features_extractor_class, "features_dim"):
+            raise ValueError(
+                f"latent_dim: {features_extractor_class.__name__} takes no features_dim argument, so its number of "
+                f"features cannot be set; drop latent_dim (the abstract state has the extractor's features_dim features)"
+            )
         if optimizer_kwargs is None and optimizer_class is th.optim.RMSprop:
             # the paper's RMSprop; foreach: one multi-tensor update instead of one per parameter (same arithmetic)
             optimizer_kwargs = {"alpha": 0.9, "eps": 1e-4, "foreach": True}
@@ -402,9 +573,15 @@ class CRARPolicy(BasePolicy):
             normalize_images=normalize_images,
         )
         self.n_actions = int(action_space.n)
-        self.latent_dim = int(latent_dim)
+        self._crar_encoder = crar_encoder
+        #: the number of features of a vector abstract state (a custom extractor's ``features_dim``, once built)
+        self.latent_dim = DEFAULT_LATENT_DIM if agreed is None else agreed
+        self._user_latent_dim = latent_dim
         self.latent_channels = None if latent_channels is None else int(latent_channels)
-        self.net_arch = {**DEFAULT_NET_ARCH, **(net_arch or {})}
+        self.net_arch = {**DEFAULT_NET_ARCH, **arch_parts}
+        # the Q head's dense layers: net_arch["q"] when given (a list sets it), else structured_head on a structured
+        # abstract state (the paper's) and q on a vector one
+        self._q_given = "q" in arch_parts
         self._user_net_arch = net_arch
         self.max_planning_nodes = max_planning_nodes
         self.planning_depth = planning_depth
@@ -450,14 +627,60 @@ class CRARPolicy(BasePolicy):
         self._planning_branching = list(branching) if isinstance(branching, (list, tuple)) else branching
 
     # -- networks ----------------------------------------------------------------------------------------------------
+    def _encoder_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of the encoder class (see the class docstring for the rule)."""
+        if self._crar_encoder:
+            own = {k: v for k, v in self.features_extractor_kwargs.items() if k not in ("features_dim", "latent_dim")}
+            return {
+                "latent_dim": self.latent_dim,
+                "latent_channels": self.latent_channels,
+                "net_arch": self.net_arch["encoder"],
+                **own,
+            }
+        kwargs = dict(self.features_extractor_kwargs)
+        if self._user_latent_dim is not None:
+            kwargs.setdefault("features_dim", self.latent_dim)
+        return kwargs
+
     def _make_encoder(self) -> BaseFeaturesExtractor:
-        kwargs = {
-            "latent_dim": self.latent_dim,
-            "latent_channels": self.latent_channels,
-            "net_arch": self.net_arch["encoder"],
-            **self.features_extractor_kwargs,
-        }
-        return self.features_extractor_class(self.observation_space, **kwargs).to(self.device)
+        return self.features_extractor_class(self.observation_space, **self._encoder_kwargs()).to(self.device)
+
+    def _encoder_latent_shape(self, encoder: BaseFeaturesExtractor) -> tuple[int, ...]:
+        """
+        The abstract state's shape for ``encoder``; a custom extractor's is checked on two sampled observations.
+
+        :param encoder: the (online) encoder
+        :return: ``(latent_dim,)`` or ``(latent_channels, h, w)``
+        :raises ValueError: when a custom extractor cannot give the requested abstract state
+        """
+        if self._crar_encoder:
+            return tuple(encoder.latent_shape)  # type: ignore[arg-type]
+        name = type(encoder).__name__
+        if self.latent_channels is None:
+            shape: tuple[int, ...] = (int(encoder.features_dim),)
+        else:
+            given = getattr(encoder, "latent_shape", None)
+            if given is None or len(tuple(given)) != 3 or int(tuple(given)[0]) != self.latent_channels:
+                raise ValueError(
+                    f"latent_channels: a structured abstract state of {self.latent_channels} channels needs an encoder "
+                    f"that exposes latent_shape = (latent_channels, h, w) = ({self.latent_channels}, h, w) and returns "
+                    f"(batch, latent_channels, h, w); {name} has latent_shape={given!r}. Use the CRAR encoder "
+                    f"(CRARCnnEncoder), or drop latent_channels for a vector abstract state of features_dim features"
+                )
+            shape = tuple(int(n) for n in given)  # type: ignore[union-attr]
+        obs, _ = self.obs_to_tensor(_sample_batch(self.observation_space, 2))
+        was_training = encoder.training
+        encoder.train(False)
+        with th.no_grad():
+            out = encoder(self._preprocess(obs))
+        encoder.train(was_training)
+        if tuple(out.shape) != (2, *shape):
+            raise ValueError(
+                f"features_extractor_class: {name} returns features of shape {tuple(out.shape[1:])} for one observation, "
+                f"but the abstract state should have shape {shape} "
+                + ("(its features_dim)" if self.latent_channels is None else "(its latent_shape)")
+            )
+        return shape
 
     def _build(self, lr_schedule: Schedule) -> None:
         """
@@ -466,20 +689,23 @@ class CRARPolicy(BasePolicy):
         :param lr_schedule: Learning rate schedule; lr_schedule(1) is the initial learning rate
         """
         self.encoder = self._make_encoder()
-        self.latent_shape: tuple[int, ...] = tuple(getattr(self.encoder, "latent_shape", (self.encoder.features_dim,)))
+        self.latent_shape: tuple[int, ...] = self._encoder_latent_shape(self.encoder)
+        if len(self.latent_shape) == 1:
+            self.latent_dim = self.latent_shape[0]
         arch, n_act = self.net_arch, self.n_actions
         structured = len(self.latent_shape) == 3
+        q_hidden = arch["q"] if self._q_given or not structured else arch["structured_head"]
         self.transition_net = make_transition_net(self.latent_shape, n_act, arch["transition"])
         self.reward_net = make_scalar_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["reward"])
         self.discount_net = make_scalar_net(
             self.latent_shape, n_act, arch["structured_head"] if structured else arch["discount"]
         )
-        self.q_net = make_q_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["q"])
+        self.q_net = make_q_net(self.latent_shape, n_act, q_hidden)
         self.decoder_net: nn.Module | None = None
         if self.with_decoder:
             self.decoder_net = make_decoder(self.latent_shape, self.observation_space, arch["decoder"])
         self.encoder_target = self._make_encoder()
-        self.q_net_target = make_q_net(self.latent_shape, n_act, arch["structured_head"] if structured else arch["q"])
+        self.q_net_target = make_q_net(self.latent_shape, n_act, q_hidden)
         self.to(self.device)
         self.update_target()
         self.encoder_target.train(False)
@@ -607,7 +833,7 @@ class CRARPolicy(BasePolicy):
         data = super()._get_constructor_parameters()
         data.update(
             dict(
-                latent_dim=self.latent_dim,
+                latent_dim=self._user_latent_dim,
                 latent_channels=self.latent_channels,
                 net_arch=self._user_net_arch,
                 planning_depth=self.planning_depth,
@@ -634,13 +860,14 @@ class CnnPolicy(CRARPolicy):
     :param observation_space: Observation space
     :param action_space: Action space (Discrete)
     :param lr_schedule: Learning rate schedule (could be constant)
-    :param latent_dim: number of features of a vector abstract state
+    :param latent_dim: number of features of a vector abstract state (see :class:`CRARPolicy`)
     :param latent_channels: if set, a structured abstract state with this many channels
-    :param net_arch: hidden layer sizes per part (see :class:`CRARPolicy`)
+    :param net_arch: a list: the Q head's hidden layer sizes (as for DQN); a dict: per part (see :class:`CRARPolicy`)
     :param planning_depth: planning depth D used to act
     :param planning_branching: actions expanded per tree level
-    :param features_extractor_class: the encoder class
-    :param features_extractor_kwargs: extra keyword arguments for the encoder
+    :param features_extractor_class: the encoder class: :class:`CRARCnnEncoder` (the paper's; ``convs="nature"``
+        for NatureCNN's strided trunk) or any SB3 ``BaseFeaturesExtractor`` such as ``NatureCNN``
+    :param features_extractor_kwargs: keyword arguments for the encoder (``features_dim`` is ``latent_dim``'s alias)
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, RMSprop by default
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
@@ -654,9 +881,9 @@ class CnnPolicy(CRARPolicy):
         observation_space: spaces.Space,
         action_space: spaces.Discrete,
         lr_schedule: Schedule,
-        latent_dim: int = 3,
+        latent_dim: int | None = None,
         latent_channels: int | None = None,
-        net_arch: dict[str, list[int]] | None = None,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
         planning_depth: int = 1,
         planning_branching: int | list[int] | None = None,
         features_extractor_class: type[BaseFeaturesExtractor] = CRARCnnEncoder,
@@ -668,7 +895,7 @@ class CnnPolicy(CRARPolicy):
         max_planning_nodes: int = MAX_PLANNING_NODES,
     ):
         is_3d_box = isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 3
-        if features_extractor_class is CRARCnnEncoder and not (
+        if issubclass(features_extractor_class, CRARCnnEncoder) and not (
             is_image_space(observation_space, check_channels=False) or is_3d_box
         ):
             raise ValueError(

@@ -8,16 +8,19 @@ environments are registered, then hands the command line to the zoo's own ``trai
 
     python -m sb3_crar.zoo train --env CRAR/Catcher-v0 -f logs
     python -m sb3_crar.zoo enjoy --env CRAR/Catcher-v0 -f logs --no-render
-    python -m sb3_crar.zoo optimize --env CartPole-v1 --storage sqlite:///crar.db --study-name crar-cartpole
+    python -m sb3_crar.zoo optimize --env CartPole-v1 --storage crar_cartpole.log --study-name crar-cartpole
 
 Every zoo flag passes through. Only defaults change: ``--algo crar`` when no ``--algo`` is given;
-``-conf`` defaults to this repository's ``zoo_configs/crar.yml`` (the zoo would look for a ``crar.yml``
-inside its own package); ``enjoy`` reads ``-f logs`` (the zoo's training folder) rather than downloading
-from the Hugging Face hub; ``optimize`` is ``train`` with ``--optimize-hyperparameters``.
+``-conf`` defaults to the hyperparameter file shipped in this package, ``sb3_crar/crar.yml`` (package data, so an
+installed wheel has it too; the zoo would look for a ``crar.yml`` inside its own package); ``enjoy`` reads
+``-f logs`` (the zoo's training folder) rather than downloading from the Hugging Face hub; ``optimize`` is
+``train`` with ``--optimize-hyperparameters``. A ``--storage`` path ending in ``.log`` is an Optuna journal file,
+which several workers on one machine can share (the zoo's own support).
 """
 
 import ast
 import sys
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -30,20 +33,23 @@ from sb3_crar.crar import CRAR
 
 ALGO = "crar"
 COMMANDS = ("train", "enjoy", "optimize")
-#: Where the hyperparameter file is looked for, in order: shipped inside the package, or in the repository.
-CONFIG_CANDIDATES = (
-    Path(__file__).resolve().parent / "zoo_configs" / "crar.yml",
-    Path(__file__).resolve().parent.parent / "zoo_configs" / "crar.yml",
-)
+#: The hyperparameter file, package data of ``sb3_crar`` (``[tool.setuptools.package-data]`` in pyproject.toml).
+CONFIG_NAME = "crar.yml"
 #: Prefix of the sampled loss weights in the Optuna trial's parameters.
 LOSS_WEIGHT_PREFIX = "loss_weight_"
 
 
 def default_config() -> Path | None:
     """
-    :return: the first existing file of :data:`CONFIG_CANDIDATES`, or None
+    The default hyperparameter file: ``crar.yml`` among the ``sb3_crar`` package's resources, wherever the package is
+    installed (an editable checkout or a wheel).
+
+    :return: its path, or None if the installed package lacks it
     """
-    return next((path for path in CONFIG_CANDIDATES if path.is_file()), None)
+    resource = resources.files("sb3_crar") / CONFIG_NAME
+    if not resource.is_file():
+        return None
+    return Path(str(resource))
 
 
 def _study_defaults(trial: optuna.Trial, key: str) -> dict[str, Any]:
@@ -95,7 +101,8 @@ def sample_crar_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     """
     Sampler for CRAR hyperparameters (``HYPERPARAMS_SAMPLER["crar"]``). The configuration's ``policy_kwargs`` and
     ``loss_weights`` are kept and only the sampled entries change; ``latent_dim`` is not sampled for a structured
-    abstract state (``latent_channels`` set), which ignores it.
+    abstract state (``latent_channels`` set), which ignores it, nor when ``features_extractor_kwargs`` fixes the
+    number of features (``features_dim``), which a different ``latent_dim`` would contradict.
 
     :param trial: the Optuna trial
     :param n_actions: size of a continuous action space (unused: CRAR has discrete actions)
@@ -114,7 +121,9 @@ def sample_crar_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     for term, low, high in (("successive_pairs", 0.01, 1.0), ("random_pairs", 0.1, 2.0)):
         name = LOSS_WEIGHT_PREFIX + term
         params[name] = trial.suggest_float(name, low, high, log=True)
-    if policy_kwargs.get("latent_channels") is None:
+    extractor_kwargs = policy_kwargs.get("features_extractor_kwargs") or {}
+    fixed = isinstance(extractor_kwargs, dict) and ("features_dim" in extractor_kwargs or "latent_dim" in extractor_kwargs)
+    if policy_kwargs.get("latent_channels") is None and not fixed:
         params["latent_dim"] = trial.suggest_int("latent_dim", 2, 8)
     return convert_crar_params(params, policy_kwargs, _study_defaults(trial, "loss_weights"))
 
@@ -150,8 +159,7 @@ def zoo_argv(command: str, flags: list[str]) -> list[str]:
     if not _has_flag(flags, "-conf", "--conf-file", "--conf"):
         config = default_config()
         if config is None:
-            looked = [str(path) for path in CONFIG_CANDIDATES]
-            raise FileNotFoundError(f"zoo_configs/crar.yml not found (looked in {looked}): pass -conf FILE")
+            raise FileNotFoundError(f"{CONFIG_NAME} not found in the installed sb3_crar package: pass -conf FILE")
         flags += ["-conf", str(config)]
     if command == "optimize" and not _has_flag(flags, "-optimize", "--optimize-hyperparameters"):
         flags.append("--optimize-hyperparameters")

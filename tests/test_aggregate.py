@@ -2,19 +2,16 @@
 
 import importlib.util
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = importlib.util.spec_from_file_location("aggregate", ROOT / "examples" / "aggregate.py")
-assert SPEC is not None and SPEC.loader is not None
-aggregate = importlib.util.module_from_spec(SPEC)
-SPEC.loader.exec_module(aggregate)
+_spec = importlib.util.spec_from_file_location("aggregate", ROOT / "examples" / "aggregate.py")
+assert _spec is not None and _spec.loader is not None
+aggregate = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(aggregate)
 
 CRAR_POLICIES = ("crar_D0", "crar_D1", "crar_D3", "crar_D6", "model_based_D3")
 #: Mean level of each synthetic policy: crar_D1 is crar_D0 exactly (an identical pair), crar_D3 is far above ddqn.
@@ -119,18 +116,10 @@ def test_aggregate_five_seeds(tmp_path):
     assert again["policies"] == result["policies"] and again["comparisons"] == result["comparisons"]
 
 
-def test_cli_with_a_missing_seed(tmp_path):
+def test_cli_with_a_missing_seed(tmp_path, run_example):
     folder = _write_runs(tmp_path / "key_maze", missing=("ddqn", 3))
     (folder / "runs" / "crar_seed7.json").write_text("{ partial")  # a run being written: skipped
-    completed = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "aggregate.py"), str(folder), "--reps", str(REPS)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    assert completed.returncode == 0, completed.stderr[-3000:]
+    completed = run_example("aggregate.py", str(folder), "--reps", str(REPS))
     assert "| policy | seeds |" in completed.stdout and "crar_seed7.json" in completed.stderr
     summary = json.loads((folder / "summary.json").read_text())
     ddqn = summary["policies"]["ddqn"]

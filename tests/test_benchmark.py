@@ -1,9 +1,14 @@
-"""The benchmark script runs in quick mode and writes a complete bench.json and bench.md."""
+"""
+The benchmark script runs in quick mode and writes a complete bench.json and bench.md. A slow test (20 s to a minute):
+``pytest -m slow`` runs it.
+"""
 
 import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = ["meta", "memory", "gradient_step", "guard", "planning", "throughput", "targets"]
@@ -13,6 +18,7 @@ def _positive(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
 
 
+@pytest.mark.slow
 def test_quick_benchmark_writes_every_section(tmp_path):
     completed = subprocess.run(
         [

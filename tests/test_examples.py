@@ -1,28 +1,51 @@
 """The paper's experiment scripts run end to end at a tiny size and write their results and figures."""
 
+import argparse
+import importlib.util
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
+import gymnasium as gym
+
+from sb3_crar import CRAR
+
 ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("examples_common", ROOT / "examples" / "common.py")
+assert _spec is not None and _spec.loader is not None
+common = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(common)
 
 
-def _run(script: str, *args: str) -> None:
-    completed = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / script), "--threads", "1", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
+def test_common_flags_and_quick_run():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--gradient-steps", type=int, default=100)
+    common.add_common_arguments(parser, "results/x", threads=0, quick="a short run")
+    args = parser.parse_args(["--quick"])
+    common.apply_quick(args, {"gradient_steps": 3}, "results/x")
+    assert (args.gradient_steps, args.threads, args.output_dir) == (3, 0, Path("results/x_quick"))
+    args = parser.parse_args(["--quick", "--output-dir", "elsewhere"])
+    common.apply_quick(args, {"gradient_steps": 3}, "results/x")
+    assert args.output_dir == Path("elsewhere")
+    args = parser.parse_args([])
+    common.apply_quick(args, {"gradient_steps": 3}, "results/x")
+    assert (args.gradient_steps, args.output_dir) == (100, Path("results/x"))
+    assert set(common.run_metadata()) == {"argv", "commit", "machine", "started"}
+
+
+def test_true_transitions_of_the_simple_maze():
+    maze = gym.make("CRAR/SimpleMaze-v0").unwrapped
+    observations, states, next_index, labels = common.true_transitions(maze)
+    assert len(observations) == len(states) == len(next_index) == len(labels) == 31 and next_index.shape[1] == 4
+    for i, (row, col) in enumerate(states.tolist()):
+        for action in range(4):
+            nxt = states[next_index[i, action]]
+            assert abs(nxt[0] - row) + abs(nxt[1] - col) <= 1  # one move, or none into a wall
+
+
+def test_simple_maze_writes_metrics_and_figures(tmp_path, run_example):
+    run_example(
+        "simple_maze.py", *("--gradient-steps", "5", "--transitions", "100", "--threads", "1", "--output-dir", str(tmp_path))
     )
-    assert completed.returncode == 0, completed.stderr[-3000:]
-
-
-def test_simple_maze_writes_metrics_and_figures(tmp_path):
-    _run("simple_maze.py", "--gradient-steps", "5", "--transitions", "100", "--output-dir", str(tmp_path))
     results = json.loads((tmp_path / "results.json").read_text())
     assert set(results["variants"]) == {"crar", "interpretability", "no_Ld", "autoencoder"}
     for name, row in results["variants"].items():
@@ -31,10 +54,10 @@ def test_simple_maze_writes_metrics_and_figures(tmp_path):
     assert not (tmp_path / "dataset.pkl").exists()
 
 
-def test_key_maze_writes_one_result_file_per_agent_and_seed(tmp_path):
-    _run(
+def test_key_maze_writes_one_result_file_per_agent_and_seed(tmp_path, run_example):
+    run_example(
         "key_maze.py",
-        *("--gradient-steps", "4", "--eval-freq", "2", "--eval-steps", "10", "--transitions", "100"),
+        *("--gradient-steps", "4", "--eval-freq", "2", "--eval-steps", "10", "--transitions", "100", "--threads", "1"),
         *("--final-mazes", "3", "--diagnostic-mazes", "1", "--save-agents", "--output-dir", str(tmp_path)),
     )
     crar = json.loads((tmp_path / "runs" / "crar_seed0.json").read_text())
@@ -52,11 +75,11 @@ def test_key_maze_writes_one_result_file_per_agent_and_seed(tmp_path):
         assert (tmp_path / "agents" / name).stat().st_size > 0
 
 
-def test_catcher_writes_catch_rates_and_figures(tmp_path):
+def test_catcher_writes_catch_rates_and_figures(tmp_path, run_example):
     output = tmp_path / "catcher.json"
-    _run(
+    run_example(
         "catcher.py",
-        *("--timesteps", "150", "--eval-freq", "150", "--eval-episodes", "2"),
+        *("--timesteps", "150", "--eval-freq", "150", "--eval-episodes", "2", "--threads", "1"),
         *("--output", str(output), "--tensorboard-log", str(tmp_path / "runs")),
     )
     results = json.loads(output.read_text())
@@ -64,3 +87,22 @@ def test_catcher_writes_catch_rates_and_figures(tmp_path):
     for figure in results["figures"].values():
         assert Path(figure).stat().st_size > 0
     assert (tmp_path / "runs" / "catcher" / "progress.csv").exists()
+
+
+def test_key_maze_diagnostics_reads_the_saved_agents(tmp_path, run_example):
+    """Untrained agents, as ``key_maze.py --save-agents`` writes them (``agents/``) or beside the results."""
+    kwargs = dict(buffer_size=10, seed=0, policy_kwargs=dict(latent_channels=3))
+    (tmp_path / "agents").mkdir()
+    CRAR("CnnPolicy", "CRAR/KeyMaze-v0", **kwargs).save(tmp_path / "agents" / "crar_seed0.zip")
+    CRAR("CnnPolicy", "CRAR/KeyMaze-v0", **kwargs).save(tmp_path / "ddqn_seed1.zip")
+    run_example("key_maze_diagnostics.py", "--results-dir", str(tmp_path), "--mazes", "1", "--threads", "1")
+    report = json.loads((tmp_path / "diagnostics.json").read_text())
+    assert report["mazes"] == 1 and "--mazes" in report["argv"] and report["commit"]
+    crar, ddqn = report["crar_seed0"], report["ddqn_seed1"]
+    for measures in (crar["training_mazes"], crar["held_out_mazes"], ddqn["held_out_mazes"]):
+        assert measures["states"] > 0
+        assert 0.0 <= measures["good_action_rate_D0"] <= 1.0 and 0.0 <= measures["random_good_rate"] <= 1.0
+    for rate in ("D1", "D3", "D6", "model_based_D3"):
+        assert 0.0 <= crar["held_out_mazes"][f"good_action_rate_{rate}"] <= 1.0
+    assert 0.0 <= crar["held_out_mazes"]["key_detection_rate"] <= 1.0
+    assert "reward_on_key" not in ddqn["held_out_mazes"]  # no trained model: the planner is not measured

@@ -2,17 +2,12 @@
 
 import itertools
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import torch as th
 
 from sb3_crar import CRAR
 from sb3_crar.exploration import novelty, novelty_plan
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 class ShiftModel:
@@ -104,13 +99,9 @@ def test_plans_with_a_crar_policy():
     assert actions.shape == (1,) and scores.shape == (1, 4) and 0 <= actions.item() < 4
 
 
-def test_example_runs_tiny(tmp_path):
+def test_example_runs_tiny(tmp_path, run_example):
     args = ["--gradient-steps", "20", "--transitions", "200", "--explore-steps", "5", "--episodes", "2"]
-    args += ["--threads", "1", "--output-dir", str(tmp_path)]
-    completed = subprocess.run(
-        [sys.executable, "examples/exploration.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
-    )
-    assert completed.returncode == 0, completed.stderr
+    run_example("exploration.py", *args, "--threads", "1", "--output-dir", str(tmp_path))
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["gradient_steps"] == 20 and results["dataset"]["top_cells"] == 0
     assert results["dataset"]["env_steps"] == 200 + results["dataset"]["rejected"]

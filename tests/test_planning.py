@@ -1,4 +1,7 @@
-"""The batched planner against a plain recursive implementation of the paper's equations, node by node."""
+"""
+The batched planner against a plain recursive implementation of the paper's equations (section "Planning"), node by
+node: ``sb3_crar._reference.reference_plan``, the reference the benchmark times it against too.
+"""
 
 import gymnasium as gym
 import numpy as np
@@ -7,6 +10,7 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
+from sb3_crar._reference import reference_plan
 from sb3_crar.planning import MAX_PLANNING_NODES, check_planning_tree, plan, resolve_branching, tree_size
 from sb3_crar.policies import CnnPolicy
 
@@ -39,34 +43,6 @@ class RandomModel(nn.Module):
         return self.g(self._xa(x, actions)).squeeze(-1)
 
 
-def recursive_q_hat(model, x: th.Tensor, action: int, d: int, branching: list[int], level: int) -> float:
-    """Q̂^d(x, a) of SPEC.md §3 for one node x of shape (1, *latent), expanding one node at a time."""
-    if d == 0:
-        return model.q_values(x)[0, action].item()
-    a = th.tensor([action])
-    child = model.next_state(x, a)
-    b = branching[level + 1] if level + 1 < len(branching) else model.q_values(child).shape[1]
-    best = model.q_values(child)[0].topk(b).indices.tolist()
-    future = max(recursive_q_hat(model, child, a2, d - 1, branching, level + 1) for a2 in best)
-    return model.reward(x, a).item() + model.discount(x, a).item() * future
-
-
-def recursive_plan(model, x: th.Tensor, branching: list[int]) -> tuple[np.ndarray, np.ndarray]:
-    depth = len(branching)
-    actions, values = [], []
-    for i in range(x.shape[0]):
-        node = x[i : i + 1]
-        q = model.q_values(node)[0]
-        n_actions = q.shape[0]
-        root = q.topk(branching[0]).indices.tolist() if depth > 0 else list(range(n_actions))
-        q_plan = np.full(n_actions, -np.inf)
-        for a in root:
-            q_plan[a] = sum(recursive_q_hat(model, node, a, d, branching, 0) for d in range(depth + 1))
-        values.append(q_plan)
-        actions.append(int(np.argmax(q_plan)))
-    return np.array(actions), np.array(values)
-
-
 @pytest.mark.parametrize("depth", [0, 1, 2, 3])
 @pytest.mark.parametrize("branching", [None, 1, 3, [2, 2, 2]])
 @pytest.mark.parametrize("seed", [0, 1])
@@ -77,9 +53,9 @@ def test_batched_planner_matches_recursive(depth, branching, seed):
     levels = resolve_branching(branching, depth, n_actions)
     with th.no_grad():
         actions, q_plan = plan(model, x, levels)
-        expected_actions, expected_q = recursive_plan(model, x, levels)
-    np.testing.assert_array_equal(actions.numpy(), expected_actions)
-    np.testing.assert_allclose(q_plan.numpy(), expected_q, rtol=1e-5, atol=1e-5)
+        expected_actions, expected_q = reference_plan(model, x, levels)
+    np.testing.assert_array_equal(actions.numpy(), expected_actions.numpy())
+    np.testing.assert_allclose(q_plan.numpy(), expected_q.numpy(), rtol=1e-5, atol=1e-5)
 
 
 def test_planner_on_a_structured_policy_matches_recursive():
@@ -93,9 +69,9 @@ def test_planner_on_a_structured_policy_matches_recursive():
         x = policy.encode(obs)
         assert x.shape == (3, 3, 8, 8)
         actions, q_plan = plan(policy, x, levels)
-        expected_actions, expected_q = recursive_plan(policy, x, levels)
-    np.testing.assert_array_equal(actions.numpy(), expected_actions)
-    np.testing.assert_allclose(q_plan.numpy(), expected_q, rtol=1e-4, atol=1e-5)
+        expected_actions, expected_q = reference_plan(policy, x, levels)
+    np.testing.assert_array_equal(actions.numpy(), expected_actions.numpy())
+    np.testing.assert_allclose(q_plan.numpy(), expected_q.numpy(), rtol=1e-4, atol=1e-5)
 
 
 def test_depth_zero_is_greedy_in_q():
@@ -129,9 +105,9 @@ def test_policy_predict_uses_the_planner():
     obs = np.stack([env.observation_space.sample() for _ in range(4)])
     with th.no_grad():
         x = model.policy.encode(th.as_tensor(obs))
-        expected, _ = recursive_plan(model.policy, x, resolve_branching(None, 2, 2))
+        expected, _ = reference_plan(model.policy, x, resolve_branching(None, 2, 2))
     actions, _ = model.predict(obs, deterministic=True)
-    np.testing.assert_array_equal(actions, expected)
+    np.testing.assert_array_equal(actions, expected.numpy())
 
 
 def test_pure_model_based_planner_never_uses_q():

@@ -1,6 +1,12 @@
-"""The plotting functions write PNGs with no display, and the callback logs an image to TensorBoard."""
+"""
+The plotting functions write PNGs with no display (and without touching matplotlib's backend), and the callback logs
+an image to TensorBoard.
+"""
 
 import glob
+import os
+import subprocess
+import sys
 
 import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
@@ -22,6 +28,17 @@ def test_png_is_written_for_2d_and_3d(tmp_path):
         observations, labels = _maze_states(model)
         path = save_abstract_state_figure(tmp_path / f"maze{latent_dim}.png", model.policy, observations, labels)
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    import matplotlib.pyplot as plt
+
+    assert plt.get_fignums() == []  # drawn outside pyplot: nothing left open
+
+
+def test_importing_plotting_leaves_the_backend_alone():
+    code = "import matplotlib, sb3_crar.plotting; print(matplotlib.get_backend())"
+    env = {**os.environ, "MPLBACKEND": "svg", "OMP_NUM_THREADS": "1"}
+    completed = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    assert completed.stdout.strip().lower() == "svg"
 
 
 def test_callback_logs_an_image_to_tensorboard(tmp_path):

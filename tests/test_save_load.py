@@ -7,8 +7,6 @@ from stable_baselines3.common.logger import configure
 
 from sb3_crar import CRAR
 
-TINY = dict(buffer_size=400, learning_starts=270, batch_size=8, target_update_interval=20)
-
 
 @pytest.mark.parametrize(
     "policy, env_id, policy_kwargs",
@@ -17,7 +15,7 @@ TINY = dict(buffer_size=400, learning_starts=270, batch_size=8, target_update_in
         ("CnnPolicy", "CRAR/KeyMaze-v0", dict(latent_channels=3)),
     ],
 )
-def test_save_load_gives_the_same_model(tmp_path, policy, env_id, policy_kwargs):
+def test_save_load_gives_the_same_model(tmp_path, policy, env_id, policy_kwargs, tiny_settings):
     model = CRAR(
         policy,
         env_id,
@@ -27,7 +25,7 @@ def test_save_load_gives_the_same_model(tmp_path, policy, env_id, policy_kwargs)
         lr_decay_factor=0.9,
         loss_weights={"successive_pairs": 1.0},
         seed=0,
-        **TINY,
+        **tiny_settings,
     )
     model.learn(300)
     obs = np.stack([model.observation_space.sample() for _ in range(6)])
@@ -47,8 +45,8 @@ def test_save_load_gives_the_same_model(tmp_path, policy, env_id, policy_kwargs)
         np.testing.assert_allclose(loaded.policy.encode(th.as_tensor(obs)).numpy(), x.numpy())
 
 
-def test_training_continues_after_load(tmp_path):
-    model = CRAR("MlpPolicy", "CartPole-v1", seed=0, **TINY)
+def test_training_continues_after_load(tmp_path, tiny_settings):
+    model = CRAR("MlpPolicy", "CartPole-v1", seed=0, **tiny_settings)
     model.learn(300)
     model.save(tmp_path / "crar.zip")
     loaded = CRAR.load(tmp_path / "crar.zip", env=model.get_env())
@@ -59,8 +57,8 @@ def test_training_continues_after_load(tmp_path):
     assert loaded.policy.optimizer.state  # the optimizer state came back and keeps going
 
 
-def test_planning_depth_can_change_on_a_loaded_model(tmp_path):
-    model = CRAR("MlpPolicy", "CartPole-v1", planning_depth=0, seed=0, **TINY)
+def test_planning_depth_can_change_on_a_loaded_model(tmp_path, tiny_settings):
+    model = CRAR("MlpPolicy", "CartPole-v1", planning_depth=0, seed=0, **tiny_settings)
     model.save(tmp_path / "crar.zip")
     loaded = CRAR.load(tmp_path / "crar.zip")
     loaded.planning_depth = 2
@@ -73,11 +71,11 @@ def test_planning_depth_can_change_on_a_loaded_model(tmp_path):
     assert action.shape == ()
 
 
-def test_replay_buffer_save_load(tmp_path):
-    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", seed=0, **TINY)
+def test_replay_buffer_save_load(tmp_path, tiny_settings):
+    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", seed=0, **tiny_settings)
     model.learn(300)
     model.save_replay_buffer(tmp_path / "buffer.pkl")
-    other = CRAR("CnnPolicy", "CRAR/Catcher-v0", seed=1, **TINY)
+    other = CRAR("CnnPolicy", "CRAR/Catcher-v0", seed=1, **tiny_settings)
     other.load_replay_buffer(tmp_path / "buffer.pkl")
     assert other.replay_buffer.size() == model.replay_buffer.size() == 300
     np.testing.assert_array_equal(other.replay_buffer.observations, model.replay_buffer.observations)

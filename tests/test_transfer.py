@@ -1,10 +1,6 @@
 """Transfer to negative images: the wrapper, the replay-buffer negation, the encoder fit and the example script."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -18,8 +14,6 @@ from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from sb3_crar import CRAR
 from sb3_crar.offline import collect_random_transitions
 from sb3_crar.transfer import fit_encoder, negate_replay_buffer
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_negative_image_wrapper_values_and_space():
@@ -166,31 +160,10 @@ def test_fit_encoder_on_a_structured_abstract_state():
     assert result["train_mse_after"] < result["train_mse_before"]
 
 
-def test_transfer_example_smoke(tmp_path):
-    command = [
-        sys.executable,
-        str(ROOT / "examples" / "transfer.py"),
-        "--env",
-        "CRAR/Catcher-v0",
-        "--transitions",
-        "300",
-        "--gradient-steps",
-        "20",
-        "--after-steps",
-        "10",
-        "--eval-freq",
-        "10",
-        "--eval-episodes",
-        "2",
-        "--fit-epochs",
-        "3",
-        "--threads",
-        "1",
-        "--output-dir",
-        str(tmp_path),
-    ]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run(command, check=True, cwd=ROOT, env=env, capture_output=True, timeout=120)
+def test_transfer_example_smoke(tmp_path, run_example):
+    args = ["--env", "CRAR/Catcher-v0", "--transitions", "300", "--gradient-steps", "20", "--after-steps", "10"]
+    args += ["--eval-freq", "10", "--eval-episodes", "2", "--fit-epochs", "3", "--threads", "1", "--output-dir", str(tmp_path)]
+    run_example("transfer.py", *args, timeout=120)
     results = json.loads((tmp_path / "results.json").read_text())
     keys = {"command", "env", "seed", "transitions", "gradient_steps", "after_steps", "commit", "fit", "phase1", "arms"}
     assert keys <= set(results)

@@ -12,7 +12,7 @@ optuna = pytest.importorskip("optuna")
 
 from sb3_crar import CRAR, zoo  # noqa: E402
 
-CONFIG = Path(__file__).resolve().parent.parent / "zoo_configs" / "crar.yml"
+CONFIG = Path(__file__).resolve().parent.parent / "sb3_crar" / "crar.yml"
 # A few hundred steps, a tiny memory, one torch thread: each run takes seconds.
 TINY = ["-n", "100", "-params", "buffer_size:500", "learning_starts:50", "--num-threads", "1", "--seed", "0"]
 

@@ -1,6 +1,6 @@
 # CRAR hyperparameters in rl-baselines3-zoo's format (one key per environment id, plus "default").
-# Used by `python -m sb3_crar.zoo train|optimize` (the default -conf), or by any zoo run given
-# `-conf zoo_configs/crar.yml` once "crar" is registered (see sb3_crar/zoo.py).
+# Package data of sb3_crar (shipped in the wheel): `python -m sb3_crar.zoo train|optimize` uses it when no -conf
+# is given; any zoo run can be given `-conf <this file>` once "crar" is registered (see sb3_crar/zoo.py).
 #
 # Paper settings (François-Lavet et al., AAAI 2019, and the reference code): RMSprop (CRAR's default optimizer),
 # learning rate 5e-4, batch 32, training discount 0.9, target refresh every 1000 gradient steps;
@@ -36,7 +36,7 @@ CRAR/SimpleMaze-v0:
   policy: 'CnnPolicy'
   learning_rate: !!float 5e-4
   lr_decay_factor: 0.9
-  lr_decay_interval: 5000
+  lr_decay_interval: 2000  # the paper's appendix (the reference code: 5000)
   buffer_size: 5000
   learning_starts: 5000
   batch_size: 32
@@ -90,6 +90,46 @@ CartPole-v1:
   exploration_final_eps: 0.04
   planning_depth: 0
   policy_kwargs: "dict(latent_dim=4)"
+
+# MiniGrid (not in the paper; pip install "sb3-crar[minigrid]"): the full grid as RGB images, 8 pixels per cell
+# (crar_envs.MiniGridPixels: MiniGrid's RGBImgObsWrapper + ImgObsWrapper, channel-first), 7 discrete actions, reward
+# 1 - 0.9 * steps / max_steps on reaching the goal, else 0. Based on: rl-baselines3-zoo's MiniGrid entries (its
+# PPO ones: gamma 0.99, 1e5 steps for the 5x5 grids, 5e6 for FourRooms; its DQN file has no MiniGrid entry) and its
+# DQN Atari entry for the off-policy settings (train_freq 4, target refresh every 1000 gradient steps, epsilon
+# decaying over 10 % of the run to 0.01); RMSprop 5e-4 and batch 32 as in the paper. The encoder is CRARCnnEncoder
+# with NatureCNN's strided convolutions (convs='nature'): with the paper's stride-1 trunk, 40x40x3 images made
+# CRAR about 7x slower per step than DQN with NatureCNN (as reported). An 8-feature abstract state, planning depth 1.
+# Not tuned, and not yet run to the end: see examples/minigrid_vs_dqn.py for the CRAR-vs-DQN comparison.
+MiniGrid-Empty-8x8-v0: &minigrid-defaults
+  env_wrapper:
+    - crar_envs.MiniGridPixels:
+        tile_size: 8
+  n_timesteps: !!float 1e5
+  policy: 'CnnPolicy'
+  learning_rate: !!float 5e-4
+  buffer_size: 50000
+  learning_starts: 5000
+  batch_size: 32
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 1000
+  exploration_fraction: 0.1
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.01
+  planning_depth: 1
+  policy_kwargs: "dict(latent_dim=8, features_extractor_kwargs=dict(convs='nature'))"
+
+MiniGrid-DoorKey-5x5-v0:
+  <<: *minigrid-defaults
+
+# 19x19 cells: 4 pixels per cell (76x76 images) keeps the replay buffer at about 1.7 GB.
+MiniGrid-FourRooms-v0:
+  <<: *minigrid-defaults
+  env_wrapper:
+    - crar_envs.MiniGridPixels:
+        tile_size: 4
+  n_timesteps: !!float 1e6
 
 # Any other environment with vector observations and discrete actions: the paper's settings, epsilon-greedy.
 # (Image observations: pass `-params policy:CnnPolicy`.)

@@ -1,0 +1,288 @@
+"""
+CRAR against SB3's DQN on MiniGrid, from pixels: the same encoder, the same settings, the same number of steps.
+
+Not an experiment of the paper. Each environment is MiniGrid's fully observable RGB image of the grid
+(``crar_envs.minigrid_pixels``: ``RGBImgObsWrapper`` + ``ImgObsWrapper``, channel-first). The settings are the
+environment's entry in the zoo's hyperparameter file (``sb3_crar/crar.yml``; ``MiniGrid-Empty-8x8-v0``'s for an
+environment without one): CRAR with ``CnnPolicy`` and planning depth 1, and DQN with
+
+- the same encoder: ``CRARCnnEncoder`` with the entry's ``features_extractor_kwargs`` (NatureCNN's strided
+  convolutions, ``convs="nature"``) and ``latent_dim`` features,
+- CRAR's Q head after it: dense 20, 50, 20 with tanh (or the entry's ``net_arch``),
+- CRAR's optimizer (RMSprop, rho 0.9, eps 1e-4), gradient clip 1.0, learning rate, batch, buffer, discount,
+  ``train_freq``, ``gradient_steps``, ``learning_starts`` and exploration schedule,
+- the same target refresh: CRAR counts ``target_update_interval`` in gradient steps, DQN in environment steps, so
+  DQN's is ``target_update_interval * train_freq / gradient_steps``.
+
+Both are scored every ``--eval-freq`` environment steps (mean return of ``--eval-episodes`` deterministic episodes
+on an environment seeded apart from training) and at the end over ``--final-episodes`` episodes. One result file
+per (algorithm, environment, seed), ``<output-dir>/runs/<env>/<algo>_seed<k>.json``:
+``{"experiment", "kind", "seed", "env_id", "meta": {argv, commit, machine, ...}, "settings", "history": [...],
+"final": {"<algo>": mean return}}``, so that ``examples/aggregate.py`` gives the intervals over seeds per
+environment::
+
+    python examples/minigrid_vs_dqn.py --env MiniGrid-Empty-8x8-v0 --seed 0 1 2          # crar and dqn, 3 seeds, 1e5 steps
+    python examples/aggregate.py results/minigrid/runs/MiniGrid-Empty-8x8-v0 --output-dir results/minigrid/Empty-8x8
+
+Needs ``minigrid`` (``pip install "sb3-crar[minigrid]"``) and PyYAML (installed with the ``zoo`` and ``tests``
+extras). (Not named ``minigrid.py``: a script's folder comes first on ``sys.path``, so that name would hide the
+``minigrid`` package from the script itself.)
+"""
+
+import argparse
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import crar_envs
+import numpy as np
+import torch as th
+from common import add_common_arguments, run_metadata, set_threads, write_json
+from stable_baselines3 import DQN
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_crar import CRAR
+from sb3_crar.policies import DEFAULT_NET_ARCH, CRARCnnEncoder
+
+ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
+ALGOS = ("crar", "dqn")
+#: The zoo entry used for an environment that has none.
+FALLBACK_ENTRY = "MiniGrid-Empty-8x8-v0"
+#: Added to the run's seed for the evaluation environment.
+EVAL_SEED_OFFSET = 10_000
+#: The hyperparameters both algorithms take under the same name and meaning.
+SHARED = (
+    "learning_rate",
+    "buffer_size",
+    "learning_starts",
+    "batch_size",
+    "gamma",
+    "train_freq",
+    "gradient_steps",
+    "exploration_fraction",
+    "exploration_initial_eps",
+    "exploration_final_eps",
+)
+
+
+def zoo_settings(env_id: str) -> dict[str, Any]:
+    """
+    The environment's entry of the package's zoo file, ``policy_kwargs`` evaluated and the wrapper's ``tile_size``
+    taken out.
+
+    :param env_id: a MiniGrid id
+    :return: the entry's hyperparameters, with ``tile_size``
+    """
+    import yaml
+
+    config = yaml.safe_load((resources.files("sb3_crar") / "crar.yml").read_text())
+    entry = dict(config.get(env_id, config[FALLBACK_ENTRY]))
+    wrappers = entry.pop("env_wrapper", [])
+    entry["tile_size"] = 8
+    for wrapper in wrappers:
+        if isinstance(wrapper, dict) and "crar_envs.MiniGridPixels" in wrapper:
+            entry["tile_size"] = int((wrapper["crar_envs.MiniGridPixels"] or {}).get("tile_size", 8))
+    policy_kwargs = entry.get("policy_kwargs", "dict()")
+    # the package's own file, in the zoo's format (a "dict(...)" string, which the zoo evaluates too)
+    entry["policy_kwargs"] = eval(policy_kwargs, {"dict": dict}) if isinstance(policy_kwargs, str) else dict(policy_kwargs)
+    return entry
+
+
+def make_env(env_id: str, tile_size: int, seed: int) -> VecEnv:
+    """
+    :param env_id: a MiniGrid id
+    :param tile_size: pixels per grid cell
+    :param seed: seed of the first reset
+    :return: one MiniGrid environment with channel-first image observations, in a VecEnv (with a Monitor)
+    """
+    return make_vec_env(lambda: crar_envs.minigrid_pixels(env_id, tile_size=tile_size), n_envs=1, seed=seed)
+
+
+def make_model(algo: str, settings: dict[str, Any], env: VecEnv, seed: int) -> BaseAlgorithm:
+    """
+    CRAR with the zoo entry's settings, or SB3's DQN with the same encoder, Q head, optimizer and settings.
+
+    :param algo: ``"crar"`` or ``"dqn"``
+    :param settings: from :func:`zoo_settings` (and the command line)
+    :param env: the training environment
+    :param seed: the run's seed
+    :return: the model
+    """
+    shared = {name: settings[name] for name in SHARED if name in settings}
+    policy_kwargs = dict(settings["policy_kwargs"])
+    if algo == "crar":
+        return CRAR(
+            "CnnPolicy",
+            env,
+            target_update_interval=settings["target_update_interval"],
+            planning_depth=settings["planning_depth"],
+            policy_kwargs=policy_kwargs,
+            seed=seed,
+            **shared,
+        )
+    net_arch = policy_kwargs.get("net_arch")
+    q_hidden = net_arch if isinstance(net_arch, list) else (net_arch or {}).get("q", DEFAULT_NET_ARCH["q"])
+    encoder_kwargs = {
+        **policy_kwargs.get("features_extractor_kwargs", {}),
+        "latent_dim": policy_kwargs.get("latent_dim", 3),
+    }
+    encoder_kwargs.pop("features_dim", None)
+    return DQN(
+        "CnnPolicy",
+        env,
+        target_update_interval=dqn_target_update_interval(settings),
+        max_grad_norm=1.0,
+        policy_kwargs=dict(
+            features_extractor_class=CRARCnnEncoder,
+            features_extractor_kwargs=encoder_kwargs,
+            net_arch=q_hidden,
+            activation_fn=th.nn.Tanh,
+            optimizer_class=th.optim.RMSprop,
+            optimizer_kwargs=dict(alpha=0.9, eps=1e-4),
+        ),
+        seed=seed,
+        **shared,
+    )
+
+
+def dqn_target_update_interval(settings: dict[str, Any]) -> int:
+    """
+    DQN's ``target_update_interval`` (environment steps) for CRAR's (gradient steps).
+
+    :param settings: with ``target_update_interval``, ``train_freq`` and ``gradient_steps``
+    :return: environment steps between two refreshes of DQN's target network
+    """
+    train_freq, gradient_steps = int(settings.get("train_freq", 1)), int(settings.get("gradient_steps", 1))
+    return max(1, round(settings["target_update_interval"] * train_freq / max(gradient_steps, 1)))
+
+
+def mean_return(model: BaseAlgorithm, env: VecEnv, n_episodes: int) -> float:
+    """
+    :param model: the agent
+    :param env: the evaluation environment
+    :param n_episodes: number of deterministic episodes
+    :return: the mean return
+    """
+    returns, _ = evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
+    return float(np.mean(returns))
+
+
+class ReturnCallback(BaseCallback):
+    """
+    The mean return of deterministic episodes every ``eval_freq`` environment steps.
+
+    :param algo: the algorithm's name, the history's key
+    :param eval_env: the evaluation environment
+    :param eval_freq: environment steps between two evaluations
+    :param n_episodes: episodes per evaluation
+    :param history: receives ``{"timesteps", "gradient_steps", "<algo>", "seconds"}`` rows
+    """
+
+    def __init__(self, algo: str, eval_env: VecEnv, eval_freq: int, n_episodes: int, history: list[dict[str, Any]]):
+        super().__init__()
+        self.algo, self.eval_env, self.eval_freq, self.n_episodes, self.history = (
+            algo,
+            eval_env,
+            eval_freq,
+            n_episodes,
+            history,
+        )
+        self.start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.num_timesteps % self.eval_freq == 0:
+            value = mean_return(self.model, self.eval_env, self.n_episodes)
+            row = {
+                "timesteps": self.num_timesteps,
+                "gradient_steps": int(self.model._n_updates),
+                self.algo: value,
+                "seconds": round(time.perf_counter() - self.start, 1),
+            }
+            self.history.append(row)
+            print(f"{self.algo} step {self.num_timesteps} ({row['seconds']:.0f} s) mean return {value:.3f}", flush=True)
+        return True
+
+
+def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    """
+    Train one agent, score it, write its result file.
+
+    :param algo: ``"crar"`` or ``"dqn"``
+    :param env_id: a MiniGrid id
+    :param seed: the run's seed
+    :param args: the command-line settings
+    :return: the result
+    """
+    meta = run_metadata()
+    settings = zoo_settings(env_id)
+    if args.timesteps is not None:
+        settings["n_timesteps"] = args.timesteps
+    for name in ("buffer_size", "learning_starts"):
+        if getattr(args, name) is not None:
+            settings[name] = getattr(args, name)
+    if args.tile_size is not None:
+        settings["tile_size"] = args.tile_size
+    timesteps = int(settings["n_timesteps"])
+    env = make_env(env_id, settings["tile_size"], seed)
+    eval_env = make_env(env_id, settings["tile_size"], seed + EVAL_SEED_OFFSET)
+    model = make_model(algo, settings, env, seed)
+    history: list[dict[str, Any]] = []
+    start = time.perf_counter()
+    model.learn(timesteps, callback=ReturnCallback(algo, eval_env, args.eval_freq, args.eval_episodes, history))
+    train_seconds = time.perf_counter() - start
+    final = {algo: mean_return(model, eval_env, args.final_episodes)}
+    meta["wall_seconds"] = round(time.perf_counter() - start, 1)
+    result = {
+        "experiment": "minigrid",
+        "kind": algo,
+        "seed": seed,
+        "env_id": env_id,
+        "meta": meta,
+        "settings": {
+            **{k: v for k, v in settings.items() if k != "policy_kwargs"},
+            "policy_kwargs": repr(settings["policy_kwargs"]),
+            "env_id": env_id,
+            "observation_shape": list(env.observation_space.shape or ()),
+            "eval_freq": args.eval_freq,
+            "eval_episodes": args.eval_episodes,
+            "final_episodes": args.final_episodes,
+            "dqn_target_update_interval": dqn_target_update_interval(settings),
+        },
+        "history": history,
+        "final": final,
+        "speed": {"train_seconds": round(train_seconds, 1), "steps_per_second": round(timesteps / train_seconds, 2)},
+    }
+    write_json(args.output_dir / "runs" / env_id / f"{algo}_seed{seed}.json", result)
+    print(f"{algo} {env_id} seed {seed}: final mean return {final[algo]:.3f} ({train_seconds:.0f} s)", flush=True)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", nargs="+", default=[ENVS[0]], help=f"MiniGrid ids (default {ENVS[0]}; the zoo has {ENVS})")
+    parser.add_argument("--algo", nargs="+", choices=ALGOS, default=list(ALGOS), help="agents to train")
+    parser.add_argument("--seed", type=int, nargs="+", default=[0, 1, 2], help="seeds (one result file per algo, env, seed)")
+    parser.add_argument("--timesteps", type=int, default=None, help="environment steps (default: the zoo's n_timesteps)")
+    parser.add_argument("--buffer-size", type=int, default=None, help="replay buffer size (default: the zoo's)")
+    parser.add_argument("--learning-starts", type=int, default=None, help="random steps before training (default: the zoo's)")
+    parser.add_argument("--tile-size", type=int, default=None, help="pixels per grid cell (default: the zoo's, 8)")
+    parser.add_argument("--eval-freq", type=int, default=10_000, help="environment steps between evaluations (0: none)")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
+    parser.add_argument("--final-episodes", type=int, default=100, help="episodes of the final score")
+    add_common_arguments(parser, "results/minigrid")
+    args = parser.parse_args()
+    args.output_dir = Path(args.output_dir)
+    set_threads(args.threads)
+    for env_id in args.env:
+        for seed in args.seed:
+            for algo in args.algo:
+                run(algo, env_id, seed, args)
+
+
+if __name__ == "__main__":
+    main()

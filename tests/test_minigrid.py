@@ -1,0 +1,114 @@
+"""MiniGrid from pixels: the wrapper, the zoo entries, and examples/minigrid_vs_dqn.py at a tiny size (needs minigrid)."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from importlib import resources
+from pathlib import Path
+
+import crar_envs
+import gymnasium as gym
+import numpy as np
+import pytest
+from torch import nn
+
+from sb3_crar import CRAR
+
+ROOT = Path(__file__).resolve().parents[1]
+ZOO_ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
+
+
+def test_crar_envs_imports_without_minigrid():
+    code = (
+        "import sys; sys.modules['minigrid'] = None\n"  # as if minigrid were not installed
+        "import crar_envs\n"
+        "try:\n"
+        "    crar_envs.minigrid_pixels('MiniGrid-Empty-5x5-v0')\n"
+        "except ImportError as error:\n"
+        "    print(error)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert 'MiniGrid is not installed: pip install "sb3-crar[minigrid]"' in proc.stdout
+
+
+def test_minigrid_pixels_gives_channel_first_images():
+    pytest.importorskip("minigrid")
+    from minigrid.wrappers import ImgObsWrapper, RGBImgObsWrapper
+    from stable_baselines3.common.env_checker import check_env
+
+    env = crar_envs.minigrid_pixels("MiniGrid-Empty-5x5-v0", tile_size=8)
+    assert isinstance(env, crar_envs.MiniGridPixels)
+    assert env.observation_space.shape == (3, 40, 40) and env.observation_space.dtype == np.uint8
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (3, 40, 40) and obs.flags["C_CONTIGUOUS"] and env.observation_space.contains(obs)
+    reference = ImgObsWrapper(RGBImgObsWrapper(gym.make("MiniGrid-Empty-5x5-v0"), tile_size=8))
+    np.testing.assert_array_equal(obs, reference.reset(seed=0)[0].transpose(2, 0, 1))
+    check_env(crar_envs.minigrid_pixels("MiniGrid-DoorKey-5x5-v0", tile_size=8))
+    with pytest.raises(ValueError, match="tile_size: pixels per grid cell, an integer >= 1, got 0"):
+        crar_envs.MiniGridPixels(gym.make("MiniGrid-Empty-5x5-v0"), tile_size=0)
+    with pytest.raises(TypeError, match="env: MiniGridPixels needs a MiniGrid environment"):
+        crar_envs.MiniGridPixels(gym.make("CartPole-v1"))
+
+
+def test_zoo_entries_use_the_wrapper_and_the_strided_encoder():
+    yaml = pytest.importorskip("yaml")
+    pytest.importorskip("minigrid")
+    rl_zoo3_utils = pytest.importorskip("rl_zoo3.utils")
+    config = yaml.safe_load((resources.files("sb3_crar") / "crar.yml").read_text())
+    for env_id in ZOO_ENVS:
+        entry = config[env_id]
+        assert entry["policy"] == "CnnPolicy" and entry["planning_depth"] == 1 and entry["gamma"] == 0.99
+        policy_kwargs = eval(entry["policy_kwargs"], {"dict": dict})  # the zoo evaluates the string too
+        assert policy_kwargs["features_extractor_kwargs"]["convs"] == "nature"
+        wrapper = rl_zoo3_utils.get_wrapper_class(entry)  # how the zoo reads env_wrapper
+        env = wrapper(gym.make(env_id))
+        assert env.observation_space.shape[0] == 3 and env.observation_space.dtype == np.uint8
+    model = CRAR("CnnPolicy", env, buffer_size=10, policy_kwargs=policy_kwargs)
+    assert [conv.stride for conv in model.policy.encoder.trunk if isinstance(conv, nn.Conv2d)] == [(4, 4), (2, 2), (1, 1)]
+
+
+def test_zoo_trains_on_minigrid(tmp_path):
+    pytest.importorskip("minigrid")
+    pytest.importorskip("rl_zoo3")
+    tiny = ["-n", "100", "-params", "buffer_size:500", "learning_starts:50", "--num-threads", "1", "--seed", "0"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "sb3_crar.zoo", "train", "--env", "MiniGrid-DoorKey-5x5-v0", "-f", str(tmp_path), *tiny],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    model = CRAR.load(tmp_path / "crar" / "MiniGrid-DoorKey-5x5-v0_1" / "MiniGrid-DoorKey-5x5-v0.zip", buffer_size=1)
+    assert model.observation_space.shape == (3, 40, 40) and model.planning_depth == 1 and model.gamma == 0.99
+
+
+def test_example_script_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
+    pytest.importorskip("minigrid")
+    pytest.importorskip("yaml")
+    args = ["--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100"]
+    args += ["--buffer-size", "200", "--eval-freq", "100", "--eval-episodes", "1", "--final-episodes", "2"]
+    run_example("minigrid_vs_dqn.py", "--threads", "1", *args, "--output-dir", str(tmp_path))
+    folder = tmp_path / "runs" / "MiniGrid-Empty-5x5-v0"
+    for algo in ("crar", "dqn"):
+        result = json.loads((folder / f"{algo}_seed0.json").read_text())
+        assert result["experiment"] == "minigrid" and result["kind"] == algo and result["seed"] == 0
+        assert {"argv", "commit", "machine"} <= set(result["meta"]) and "--timesteps" in result["meta"]["argv"]
+        assert set(result["final"]) == {algo} and 0.0 <= result["final"][algo] <= 1.0
+        assert [row["timesteps"] for row in result["history"]] == [100, 200]
+        assert result["history"][-1]["gradient_steps"] > 0
+        assert result["settings"]["observation_shape"] == [3, 40, 40] and result["settings"]["gamma"] == 0.99
+        assert result["settings"]["dqn_target_update_interval"] == 4000  # 1000 gradient steps at train_freq 4
+    # examples/aggregate.py reads them: one interval per algorithm
+    pytest.importorskip("rliable")
+    spec = importlib.util.spec_from_file_location("aggregate", ROOT / "examples" / "aggregate.py")
+    assert spec is not None and spec.loader is not None
+    aggregate = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(aggregate)
+    summary = aggregate.aggregate(folder, reps=20)
+    assert set(summary["policies"]) == {"crar", "dqn"}
+    assert summary["policies"]["crar"]["final_score"]["n"] == 1
