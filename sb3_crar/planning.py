@@ -208,19 +208,15 @@ def plan(
         q = q_values(nodes)
     leaf_values.append(q.max(dim=1).values)
 
-    # Backup: values[ℓ][k] = V_k at the nodes of level ℓ, for k = 0 .. depth - ℓ.
-    values: list[list[th.Tensor]] = [[leaf_values[level]] for level in range(depth + 1)]
+    # Backup: values[ℓ] = V_k at the nodes of level ℓ for every k = 0 .. depth - ℓ at once, shape (k, n_nodes_ℓ).
+    values = leaf_values[depth][None]
     for level in range(depth - 1, 0, -1):
-        b = branching[level]
-        for k in range(1, depth - level + 1):
-            child = values[level + 1][k - 1].view(-1, b)
-            values[level].append((rewards[level] + discounts[level] * child).max(dim=1).values)
+        child = values.view(values.shape[0], -1, branching[level])  # V_{k-1} of the children, k = 1 .. depth - ℓ
+        backed_up = (rewards[level] + discounts[level] * child).max(dim=2).values
+        values = th.cat([leaf_values[level][None], backed_up])
 
     # Root: Q_plan^D(x, a) = Q(x, a) + Σ_{d=1..D} [ρ(x, a) + g(x, a) · V_{d-1}(x + τ(x, a))].
-    b0 = branching[0]
-    q_plan_selected = q_root.gather(1, root_actions)
-    for d in range(1, depth + 1):
-        child = values[1][d - 1].view(batch, b0)
-        q_plan_selected = q_plan_selected + rewards[0] + discounts[0] * child
+    child = values.view(depth, batch, branching[0])
+    q_plan_selected = q_root.gather(1, root_actions) + (rewards[0] + discounts[0] * child).sum(dim=0)
     q_plan = th.full_like(q_root, -th.inf).scatter(1, root_actions, q_plan_selected)
     return q_plan.argmax(dim=1), q_plan
