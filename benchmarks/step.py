@@ -139,6 +139,8 @@ def build_model(config: StepConfig, buffer_fill: int, learning_starts: int | Non
             config.env_id,
             learning_rate=5e-4,
             gamma=0.9,
+            train_freq=1,  # one gradient step per environment step, as CRAR (DQN's default is 4)
+            gradient_steps=1,
             target_update_interval=1000,
             max_grad_norm=1.0,
             policy_kwargs=policy_kwargs,
