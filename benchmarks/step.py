@@ -18,6 +18,7 @@ Run directly for this table alone::
 import argparse
 import json
 import os
+import resource
 import shlex
 import statistics
 import subprocess
@@ -239,10 +240,12 @@ def worker_main() -> None:
                 models[config.label] = model
             reply({"flops": flops, "skipped": skipped, "sb3_crar": str(Path(sb3_crar.__file__).parent)})
         elif command["cmd"] == "time":
-            seconds = {}
+            seconds, faults = {}, {}
             for label, model in models.items():
+                before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
                 seconds[label] = _timed(partial(model.train, gradient_steps=command["k"], batch_size=BATCH_SIZE))
-            reply({"seconds": seconds, "gemm_gflops": gemm_gflops()})
+                faults[label] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / command["k"]
+            reply({"seconds": seconds, "page_faults": faults, "gemm_gflops": gemm_gflops()})
         elif command["cmd"] == "breakdown":
             reply({"breakdown": {label: breakdown(models[label], command["k"]) for label in command["labels"]}})
         elif command["cmd"] == "exit":
@@ -357,11 +360,13 @@ def bench_gradient_steps(
         ready = {name: worker.ask(setup) for name, worker in workers.items()}
         samples: dict[str, dict[str, list[float]]] = {name: {label: [] for label in ready[name]["flops"]} for name in workers}
         gemm: dict[str, list[float]] = {name: [] for name in workers}
+        faults: dict[str, dict[str, list[float]]] = {name: {} for name in workers}
         for _ in range(rounds):
             for name, worker in workers.items():
                 answer = worker.ask({"cmd": "time", "k": k})
                 for label, seconds in answer["seconds"].items():
                     samples[name][label].append(1000.0 * seconds / k)
+                    faults[name].setdefault(label, []).append(answer["page_faults"][label])
                 gemm[name].append(answer["gemm_gflops"])
         shares = {}
         if breakdown_steps > 0:
@@ -406,6 +411,10 @@ def bench_gradient_steps(
                     if base_ms is None
                     else ready["baseline"]["flops"][label] / 1e9 / (base_ms / 1000.0) / gemm_rate["baseline"]
                 ),
+                "page_faults_per_step": statistics.median(faults["new"][label]),
+                "baseline_page_faults_per_step": (
+                    statistics.median(faults["baseline"][label]) if label in faults.get("baseline", {}) else None
+                ),
                 "samples_ms_per_step": samples["new"][label],
                 "baseline_samples_ms_per_step": samples.get("baseline", {}).get(label),
                 "time_breakdown": shares.get(label),
@@ -447,14 +456,15 @@ def markdown_table(section: dict[str, Any]) -> list[str]:
         + " Ratio to DQN: ratio of medians to SB3's DQN with the same encoder module (`CRARCnnEncoder`) and Q head, "
         "in the same worker (for the structured abstract state, whose heads differ, to the vector DQN). GFLOP: "
         "matrix products and convolutions of a step, forward and backward (`torch.utils.flop_counter`). Efficiency: "
-        "achieved GFLOP/s ÷ the same worker's 1-thread fp32 GEMM rate "
+        "achieved GFLOP/s ÷ the same worker's 1-thread fp32 GEMM rate; page faults: minor faults of the worker per step "
+        "(`getrusage`), the cost of memory given back to the kernel and taken again "
         f"({GEMM_SIZE}×{GEMM_SIZE} matmul: "
         + ", ".join(f"{name} {rate:.0f} GFLOP/s" for name, rate in section["gemm_gflops"].items())
         + ").",
         "",
         "| env | algo | abstract state | loss mode | option | ms / step | baseline ms / step | speed-up | ratio to DQN "
-        "| GFLOP / step | FLOP ratio | GFLOP/s | efficiency | baseline efficiency |",
-        "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| GFLOP / step | FLOP ratio | GFLOP/s | efficiency | baseline efficiency | page faults / step (baseline) |",
+        "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in section["rows"]:
         option = ", ".join(f"`{k}={v}`" for k, v in r["options"].items()) or "-"
@@ -463,7 +473,8 @@ def markdown_table(section: dict[str, Any]) -> list[str]:
         lines.append(
             f"| {r['env']} | {r['algo']} | {r['latent']} | {r['loss_mode']} | {option} | {r['ms_per_step']:.1f} | "
             f"{_fmt(r['baseline_ms_per_step'], '.1f')} | {speedup} | {_fmt(r['ratio_to_dqn'])} | {r['gflop_per_step']:.3f} | "
-            f"{_fmt(r['flop_ratio_to_dqn'])} | {r['achieved_gflops']:.1f} | {100 * r['efficiency']:.0f} % | {base_eff} |"
+            f"{_fmt(r['flop_ratio_to_dqn'])} | {r['achieved_gflops']:.1f} | {100 * r['efficiency']:.0f} % | {base_eff} | "
+            f"{r['page_faults_per_step']:.0f} ({_fmt(r['baseline_page_faults_per_step'], '.0f')}) |"
         )
     shares = [r for r in section["rows"] if r["time_breakdown"] and r["algo"] == "CRAR" and r["loss_mode"] == "sum"]
     if shares:
