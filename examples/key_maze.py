@@ -48,9 +48,9 @@ from sb3_crar.planning import plan, resolve_branching
 
 DEPTHS = (0, 1, 3, 6)
 MODEL_BASED_DEPTH = 3
-PAPER_EPOCHS = 250
-EPOCH = 2000
-EPISODE_STEPS = 50
+PAPER_EPOCHS = KEY_MAZE.run["epochs"]  # the paper's settings: sb3_crar.paper
+EPOCH = KEY_MAZE.run["epoch_gradient_steps"]
+EPISODE_STEPS = KEY_MAZE.run["test_episode_steps"]
 DDQN_WEIGHTS = {"reward": 0.0, "discount": 0.0, "transition": 0.0, "random_pairs": 0.0, "successive_pairs": 0.0, "ball": 0.0}
 
 
@@ -247,9 +247,13 @@ def main() -> None:
     parser.add_argument("--kind", nargs="+", choices=["crar", "ddqn"], default=["crar", "ddqn"], help="agents to train")
     parser.add_argument("--seed", type=int, nargs="+", default=[0], help="seeds (one result file per agent and seed)")
     parser.add_argument("--gradient-steps", type=int, default=PAPER_EPOCHS * EPOCH, help="default: the paper's 250 epochs")
-    parser.add_argument("--transitions", type=int, default=200_000, help="random transitions (the paper: 2x10^5)")
+    parser.add_argument(
+        "--transitions", type=int, default=KEY_MAZE.run["transitions"], help="random transitions (the paper: 2x10^5)"
+    )
     parser.add_argument("--eval-freq", type=int, default=EPOCH, help="gradient steps per epoch (the paper: 2000)")
-    parser.add_argument("--eval-steps", type=int, default=200, help="test steps per epoch score (the paper: 200)")
+    parser.add_argument(
+        "--eval-steps", type=int, default=KEY_MAZE.run["test_steps"], help="test steps per epoch score (the paper: 200)"
+    )
     parser.add_argument("--final-mazes", type=int, default=100, help="held-out mazes of the low-variance protocol")
     parser.add_argument("--diagnostic-mazes", type=int, default=20, help="mazes per set of the per-state diagnostic")
     parser.add_argument("--save-agents", action="store_true", help="also save each trained agent (<output-dir>/agents/)")
