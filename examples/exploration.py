@@ -12,24 +12,33 @@ maze with its top part never visited in the data, then novelty-seeking planning 
 
    - ``novelty``: at every step, the first action of the action sequence of length ``--depth`` whose predicted
      final abstract state is farthest (L2) from every known abstract state (:func:`sb3_crar.exploration.novelty_plan`);
-     the known states are the encodings of the dataset's observations plus those of the states visited so far in
-     the episode. Planner and maze are deterministic, so its episodes are all the same;
-   - ``novelty_epsilon``: the same planner, with a uniformly random action with probability ``--epsilon``;
+     the known states are the encodings of the dataset's observations plus those of the states reached so far in
+     the episode, and the transitions really made in the episode replace the model's predictions in the search
+     (:class:`sb3_crar.exploration.EpisodeMemory`). Planner and maze are deterministic, so its episodes are all the
+     same;
+   - ``novelty_model_only``: the same planner on the model's predictions alone (no observed transitions). Its
+     failure: a move the wall blocks, predicted to lead somewhere novel, is repeated forever;
+   - ``novelty_epsilon``: ``novelty`` with a uniformly random action with probability ``--epsilon``;
    - ``random``: uniformly random actions.
 
-   For each: the number of distinct top-part cells reached (mean over episodes) and the fraction of episodes that
-   reach the top part.
+   For each: the number of distinct top-part cells reached (mean over episodes), the fraction of episodes that
+   reach the top part, and the distinct top cells reached after each step (mean over episodes).
 
-Results in ``results/exploration[_quick]/``: ``results.json`` and ``abstract_states.png`` (every cell's abstract
-state, the top-part cells marked as unseen, with the path of the first ``novelty`` episode).
+One result file per seed, ``<output-dir>/runs/crar_seed<k>.json`` (with the full command line, the commit and the
+machine), and its figure ``abstract_states_seed<k>.png`` (every cell's abstract state, the top-part cells marked as
+unseen, with the paths of the first ``novelty`` and ``novelty_model_only`` episodes). ``--aggregate`` reads every
+seed present and writes ``summary.json``, ``summary.md`` and ``top_cells.png`` (distinct top cells against steps,
+the mean over seeds with its 95 % stratified-bootstrap band, rliable as in ``examples/aggregate.py``)::
 
-    python examples/exploration.py            # 100k gradient steps, the paper's length
-    python examples/exploration.py --quick    # 3000 gradient steps
+    python examples/exploration.py --seed 0 --threads 1    # 100k gradient steps, the paper's length (one seed)
+    python examples/exploration.py --quick                 # 3000 gradient steps
+    python examples/exploration.py --aggregate results/exploration
 """
 
 import argparse
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -39,7 +48,7 @@ from common import add_common_arguments, apply_quick, make_model, run_metadata, 
 from crar_envs import SimpleMazeEnv
 from crar_envs.grid import AGENT
 
-from sb3_crar.exploration import novelty, novelty_plan
+from sb3_crar.exploration import EpisodeMemory, novelty, novelty_plan
 from sb3_crar.metrics import encode_observations, predicted_next_states, transition_accuracy
 from sb3_crar.offline import collect_random_transitions
 from sb3_crar.paper import EXPLORATION
@@ -89,10 +98,12 @@ def novelty_chooser(
     along_path: bool,
     epsilon: float,
     rng: np.random.Generator,
+    use_observed: bool = True,
     log: list[dict[str, Any]] | None = None,
 ) -> Callable[[np.ndarray], int]:
     """
-    The novelty planner as a policy for one episode: the known set grows with every state it sees.
+    The novelty planner as a policy for one episode: the known set grows with every state it reaches, and (with
+    ``use_observed``) every transition it makes replaces the model's prediction from then on.
 
     :param policy: the trained CRAR policy
     :param known: encodings of the dataset's observations, ``(K, 2)``
@@ -100,25 +111,32 @@ def novelty_chooser(
     :param along_path: score a sequence by its most novel predicted state instead of its last one
     :param epsilon: probability of a uniformly random action instead of the planned one
     :param rng: generator of the random actions
+    :param use_observed: search with the observed transitions (False: the model's predictions alone)
     :param log: if given, every decision is appended to it: the action and whether it was planned, and the best
         novelty of each first action
     :return: the policy
     """
-    seen: list[th.Tensor] = []
+    memory = EpisodeMemory(known)
+    last: list[tuple[th.Tensor, int]] = []
 
     def choose(obs: np.ndarray) -> int:
         with th.no_grad():
             x = policy.encode(th.as_tensor(obs[None], device=policy.device))
-        seen.append(x)
+        memory.reached(x)
+        if last:
+            memory.transition(*last.pop(), x)
         if epsilon > 0 and rng.random() < epsilon:
             action = int(rng.integers(policy.n_actions))
             if log is not None:
                 log.append({"action": action, "planned": False})
-            return action
-        actions, scores = novelty_plan(policy, x, th.cat([known, *seen]), depth, along_path=along_path)
-        if log is not None:
-            log.append({"action": int(actions[0]), "planned": True, "scores": [round(v, 4) for v in scores[0].tolist()]})
-        return int(actions[0])
+        else:
+            observed = memory.observed if use_observed else None
+            actions, scores = novelty_plan(policy, x, memory.known, depth, along_path=along_path, observed=observed)
+            action = int(actions[0])
+            if log is not None:
+                log.append({"action": action, "planned": True, "scores": [round(v, 4) for v in scores[0].tolist()]})
+        last.append((x, action))
+        return action
 
     return choose
 
@@ -128,9 +146,11 @@ def summarize(episodes: list[list[Cell]], top_rows: set[int]) -> dict[str, Any]:
     :param episodes: the cells visited in each episode
     :param top_rows: the rows of the top part
     :return: top-part cells reached per episode and their mean, the fraction of episodes reaching the top part, the
-        first step at which each episode reached it (``None``: never), distinct cells per episode
+        first step at which each episode reached it (``None``: never), distinct cells per episode, and the distinct
+        top cells reached by each step (mean over episodes; index 0 is the start)
     """
     top_cells = [len({c for c in cells if c[0] in top_rows}) for cells in episodes]
+    by_step = [np.cumsum([c[0] in top_rows and c not in cells[:t] for t, c in enumerate(cells)]) for cells in episodes]
     first_top = [next((t for t, c in enumerate(cells) if c[0] in top_rows), None) for cells in episodes]
     return {
         "top_cells_mean": float(np.mean(top_cells)),
@@ -138,11 +158,139 @@ def summarize(episodes: list[list[Cell]], top_rows: set[int]) -> dict[str, Any]:
         "top_cells_per_episode": top_cells,
         "first_top_step_per_episode": first_top,
         "distinct_cells_mean": float(np.mean([len(set(cells)) for cells in episodes])),
+        "top_cells_by_step": [round(float(v), 4) for v in np.mean(by_step, axis=0)],
     }
+
+
+#: The exploration policies, in the order of the tables and figures.
+POLICIES = ("novelty", "novelty_model_only", "novelty_epsilon", "random")
+#: The measures over seeds: one number per run and policy.
+MEASURES = {"top_cells_mean": "distinct top cells reached", "reach_fraction": "episodes reaching the top part"}
+
+
+def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """
+    Statistics over the seeds present in ``<folder>/runs/``: per policy and measure, the mean and IQM with their
+    95 % stratified-bootstrap intervals (rliable); novelty against random (probability of improvement, whether the
+    mean intervals separate); per step, the mean distinct top cells with its interval.
+
+    :param folder: the experiment's folder
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstrap
+    :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``top_cells.png``)
+    """
+    from aggregate import interval_estimates, load_runs, probability_of_improvement
+
+    runs = [run for run in load_runs(folder) if run.get("experiment") == "exploration"]
+    if not runs:
+        raise SystemExit(f"no exploration run files in {folder}/runs")
+    seeds = [int(run["seed"]) for run in runs]
+    policies = [name for name in POLICIES if all(name in run["policies"] for run in runs)]
+    summary: dict[str, Any] = {
+        "seeds": seeds,
+        "gradient_steps": sorted({int(run["gradient_steps"]) for run in runs}),
+        "runs": [{"file": run["file"], "argv": run["meta"]["argv"], "commit": run["meta"]["commit"]} for run in runs],
+        "policies": {},
+        "comparisons": [],
+    }
+    for name in policies:
+        entry: dict[str, Any] = {}
+        for measure in MEASURES:
+            entry[measure] = interval_estimates([run["policies"][name][measure] for run in runs], reps, seed)
+        curves = np.array([run["policies"][name]["top_cells_by_step"] for run in runs])
+        by_step = [interval_estimates(curves[:, t].tolist(), reps, seed) for t in range(curves.shape[1])]
+        entry["top_cells_by_step"] = {
+            "mean": [e["mean"] for e in by_step],
+            "ci": [e["mean_ci"] for e in by_step],
+        }
+        summary["policies"][name] = entry
+    for name in ("novelty", "novelty_model_only", "novelty_epsilon"):
+        if name not in policies or "random" not in policies:
+            continue
+        for measure, title in MEASURES.items():
+            a, b = summary["policies"][name][measure], summary["policies"]["random"][measure]
+            prob, prob_ci = probability_of_improvement(a["values"], b["values"], reps, seed)
+            higher = name if a["mean_ci"][0] > b["mean_ci"][1] else "random" if b["mean_ci"][0] > a["mean_ci"][1] else None
+            verdict = (
+                "not testable (one seed)"
+                if len(runs) < 2
+                else (f"mean intervals separate ({higher} higher)" if higher else "mean intervals overlap")
+            )
+            summary["comparisons"].append(
+                {
+                    "policy": name,
+                    "baseline": "random",
+                    "measure": measure,
+                    "separate": higher is not None and len(runs) >= 2,
+                    "higher": higher,
+                    "probability_of_improvement": prob,
+                    "probability_of_improvement_ci": prob_ci,
+                    "sentence": (
+                        f"{name} vs random ({title}, {len(runs)} seeds): mean {_interval(a)} vs {_interval(b)}: "
+                        f"{verdict}; P({name} > random) = {prob:.2f} [{prob_ci[0]:.2f}, {prob_ci[1]:.2f}]"
+                    ),
+                }
+            )
+    write_json(folder / "summary.json", summary)
+    (folder / "summary.md").write_text(summary_markdown(summary))
+    plot_top_cells(summary, folder / "top_cells.png")
+    return summary
+
+
+def _interval(estimate: dict[str, Any], key: str = "mean") -> str:
+    low, high = estimate[f"{key}_ci"]
+    return f"{estimate[key]:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """
+    :param summary: from :func:`aggregate_runs`
+    :return: a Markdown table (mean and IQM with 95 % intervals per policy and measure) and the comparisons
+    """
+    lines = [
+        f"Exploration, seeds {summary['seeds']}, {summary['gradient_steps']} gradient steps: mean and IQM over seeds "
+        "with 95 % stratified-bootstrap intervals.",
+        "",
+        "| policy | " + " | ".join(f"{title}: mean | IQM" for title in MEASURES.values()) + " |",
+        "|---|" + "---|---|" * len(MEASURES),
+    ]
+    for name, entry in summary["policies"].items():
+        cells = [f"{_interval(entry[m])} | {_interval(entry[m], 'iqm')}" for m in MEASURES]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
+    return "\n".join(lines)
+
+
+def plot_top_cells(summary: dict[str, Any], path: Path) -> Path:
+    """
+    Distinct top-part cells reached against steps: per policy, the mean over seeds with its 95 % band.
+
+    :param summary: from :func:`aggregate_runs`
+    :param path: the PNG
+    :return: the path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, entry in summary["policies"].items():
+        mean = np.array(entry["top_cells_by_step"]["mean"])
+        ci = np.array(entry["top_cells_by_step"]["ci"])
+        steps = np.arange(len(mean))
+        (line,) = ax.plot(steps, mean, label=name)
+        ax.fill_between(steps, ci[:, 0], ci[:, 1], color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("step of the exploration episode")
+    ax.set_ylabel("distinct top-part cells reached")
+    ax.set_title(f"exploration, {len(summary['seeds'])} seeds, {summary['gradient_steps']} gradient steps (mean, 95% CI)")
+    ax.legend(loc="best", fontsize=8)
+    return save_figure(fig, path)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--aggregate", type=Path, default=None, help="only aggregate the run files in this folder")
     parser.add_argument("--gradient-steps", type=int, default=EXPLORATION.run["gradient_steps"])
     parser.add_argument("--transitions", type=int, default=EXPLORATION.run["transitions"])
     parser.add_argument("--seed", type=int, default=0)
@@ -154,6 +302,9 @@ def main() -> None:
     parser.add_argument("--along-path", action="store_true", help="score a sequence by its most novel predicted state")
     parser.add_argument("--epsilon", type=float, default=0.1, help="random-action probability of novelty_epsilon")
     args = parser.parse_args()
+    if args.aggregate is not None:
+        print(summary_markdown(aggregate_runs(args.aggregate)))
+        return
     apply_quick(args, QUICK, OUTPUT_DIR)
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -194,23 +345,25 @@ def main() -> None:
     n_actions = int(maze.action_space.n)
     Log = list[dict[str, Any]] | None
     choosers: dict[str, Callable[[np.random.Generator, Log], Callable[[np.ndarray], int]]] = {
-        "novelty": lambda rng, log: novelty_chooser(policy, known, args.depth, args.along_path, 0.0, rng, log),
+        "novelty": lambda rng, log: novelty_chooser(policy, known, args.depth, args.along_path, 0.0, rng, log=log),
+        "novelty_model_only": lambda rng, log: novelty_chooser(
+            policy, known, args.depth, args.along_path, 0.0, rng, use_observed=False, log=log
+        ),
         "novelty_epsilon": lambda rng, log: novelty_chooser(policy, known, args.depth, args.along_path, args.epsilon, rng),
         "random": lambda rng, log: lambda obs: int(rng.integers(n_actions)),
     }
     policies: dict[str, Any] = {}
-    first_path: list[np.ndarray] = []
-    first_cells: list[Cell] = []
-    decisions: list[dict[str, Any]] = []
+    first_paths: dict[str, tuple[list[np.ndarray], list[Cell], list[dict[str, Any]]]] = {}
     for name, make_chooser in choosers.items():
         rng = np.random.default_rng(args.seed)  # one generator per policy: each policy's episodes are reproducible
         episodes = []
         for episode in range(args.episodes):
-            first = name == "novelty" and episode == 0
-            cells, observations = run_episode(maze, make_chooser(rng, decisions if first else None), args.explore_steps)
+            decisions: list[dict[str, Any]] = []
+            logged = name in ("novelty", "novelty_model_only") and episode == 0
+            cells, observations = run_episode(maze, make_chooser(rng, decisions if logged else None), args.explore_steps)
             episodes.append(cells)
-            if first:
-                first_path, first_cells = observations, cells
+            if logged:
+                first_paths[name] = (observations, cells, decisions)
         policies[name] = summarize(episodes, top_rows)
         print(name, {k: v for k, v in policies[name].items() if k.endswith("mean") or k == "reach_fraction"}, flush=True)
 
@@ -238,15 +391,18 @@ def main() -> None:
         title=f"exploration: top rows {sorted(top_rows)} unseen, {args.gradient_steps} steps",
         show_values=False,
     )
-    path = encode_observations(policy, np.stack(first_path))
     ax = fig.axes[0]
-    ax.plot(path[:, 0], path[:, 1], color="k", linewidth=1.2, marker=".", markersize=4, label="novelty episode 1")
+    for (name, (observations, _, _)), style in zip(first_paths.items(), ("k-", "r--"), strict=True):
+        path = encode_observations(policy, np.stack(observations))
+        ax.plot(path[:, 0], path[:, 1], style, linewidth=1.2, marker=".", markersize=4, label=f"{name}, episode 1")
     ax.legend(loc="best", fontsize=8)
-    figure = save_figure(fig, out / "abstract_states.png")
+    figure = save_figure(fig, out / f"abstract_states_seed{args.seed}.png")
 
     results: dict[str, Any] = {
-        **meta,
+        "experiment": "exploration",
+        "kind": "crar",
         "seed": args.seed,
+        "meta": {**meta, "wall_seconds": round(time.perf_counter() - run_start, 1)},
         "transitions": args.transitions,
         "gradient_steps": args.gradient_steps,
         "top_rows": sorted(top_rows),
@@ -265,12 +421,11 @@ def main() -> None:
         "novelty_of_seen_cells_mean": float(novelty(x_all[th.as_tensor(~unseen)], known).mean()),
         "model_check": model_check,
         "policies": policies,
-        "novelty_episode_1": {"cells": first_cells[:21], "decisions": decisions[:10]},
+        "first_episode": {name: {"cells": cells[:21], "decisions": log[:10]} for name, (_, cells, log) in first_paths.items()},
         "train_wall_seconds": round(train_seconds, 1),
-        "run_wall_seconds": round(time.perf_counter() - run_start, 1),
         "figure": str(figure),
     }
-    write_json(out / "results.json", results)
+    write_json(out / "runs" / f"crar_seed{args.seed}.json", results)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import pytest
 import torch as th
 
 from sb3_crar import CRAR
-from sb3_crar.exploration import novelty, novelty_plan
+from sb3_crar.exploration import EpisodeMemory, ObservedTransitions, apply_observed, novelty, novelty_plan
 
 
 class ShiftModel:
@@ -99,13 +99,52 @@ def test_plans_with_a_crar_policy():
     assert actions.shape == (1,) and scores.shape == (1, 4) and 0 <= actions.item() < 4
 
 
+def test_observed_transitions_replace_predictions():
+    x = th.tensor([[0.0, 0.0], [5.0, 5.0]])
+    predicted = th.tensor([[1.0, 1.0], [2.0, 2.0]])
+    observed = ObservedTransitions(th.tensor([[0.0, 0.0], [0.0, 0.0]]), th.tensor([3, 3]), th.tensor([[7.0, 7.0], [9.0, 9.0]]))
+    # (0, 0) with action 3 was observed twice: the latest outcome wins; the other node keeps its prediction.
+    out = apply_observed(x, th.tensor([3, 3]), predicted, observed)
+    th.testing.assert_close(out, th.tensor([[9.0, 9.0], [2.0, 2.0]]))
+    # Another action from the same state: not observed.
+    th.testing.assert_close(apply_observed(x, th.tensor([1, 3]), predicted, observed), predicted)
+    assert apply_observed(x, th.tensor([3, 3]), predicted, None) is predicted
+
+
+def test_blocked_move_is_not_repeated_once_observed():
+    # Known: everything but the states above the origin, so "up" is the novel prediction from the origin.
+    model = ShiftModel(SHIFTS)
+    known = th.tensor([[float(i), float(j)] for i in range(-4, 5) for j in range(-4, 1)])
+    memory = EpisodeMemory(known)
+    x = th.zeros(1, 2)
+    actions, _ = novelty_plan(model, x, memory.known, depth=3, observed=memory.observed)
+    assert actions.item() == 3
+    # A wall: "up" really leaves the agent where it is.
+    memory.reached(x)
+    memory.transition(x, 3, x)
+    actions, scores = novelty_plan(model, x, memory.known, depth=1, observed=memory.observed)
+    assert scores[0, 3].item() == 0.0 and actions.item() != 3
+    # Deeper sequences starting with "up" continue from the real (unchanged) state: no better than the others.
+    actions, scores = novelty_plan(model, x, memory.known, depth=3, observed=memory.observed)
+    assert scores[0, 3].item() <= scores[0].max().item()
+    assert memory.known.shape[0] == known.shape[0] + 1 and memory.observed.states.shape == (1, 2)
+
+
 def test_example_runs_tiny(tmp_path, run_example):
     args = ["--gradient-steps", "20", "--transitions", "200", "--explore-steps", "5", "--episodes", "2"]
-    run_example("exploration.py", *args, "--threads", "1", "--output-dir", str(tmp_path))
-    results = json.loads((tmp_path / "results.json").read_text())
+    for seed in ("0", "1"):
+        run_example("exploration.py", *args, "--seed", seed, "--threads", "1", "--output-dir", str(tmp_path))
+    results = json.loads((tmp_path / "runs" / "crar_seed0.json").read_text())
     assert results["gradient_steps"] == 20 and results["dataset"]["top_cells"] == 0
     assert results["dataset"]["env_steps"] == 200 + results["dataset"]["rejected"]
-    assert set(results["policies"]) == {"novelty", "novelty_epsilon", "random"}
+    assert results["meta"]["argv"][-1] == str(tmp_path) and "--seed" in results["meta"]["argv"] and results["meta"]["commit"]
+    assert set(results["policies"]) == {"novelty", "novelty_model_only", "novelty_epsilon", "random"}
     for summary in results["policies"].values():
         assert len(summary["top_cells_per_episode"]) == 2 and 0.0 <= summary["reach_fraction"] <= 1.0
-    assert (tmp_path / "abstract_states.png").stat().st_size > 0
+        assert len(summary["top_cells_by_step"]) == 6 and summary["top_cells_by_step"][0] == 0.0
+    assert (tmp_path / "abstract_states_seed0.png").stat().st_size > 0
+    run_example("exploration.py", "--aggregate", str(tmp_path))
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["seeds"] == [0, 1] and summary["policies"]["random"]["top_cells_mean"]["n"] == 2
+    assert any(row["policy"] == "novelty" and row["baseline"] == "random" for row in summary["comparisons"])
+    assert (tmp_path / "top_cells.png").stat().st_size > 0 and "| novelty |" in (tmp_path / "summary.md").read_text()
