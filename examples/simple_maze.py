@@ -16,10 +16,19 @@ Results in ``results/simple_maze[_quick]/``.
 
     python examples/simple_maze.py            # 100k gradient steps per variant, the paper's length
     python examples/simple_maze.py --quick    # 3000 gradient steps per variant
+
+``--aggregate`` reads the ``results.json`` of several runs (one folder per seed) and writes, per variant and measure,
+the mean and IQM over seeds with their 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``)
+to ``<output-dir>/summary.json`` and ``summary.md``::
+
+    python examples/simple_maze.py --aggregate results/simple_maze_quick results/simple_maze_quick_seed1 \
+        results/simple_maze_quick_seed2 --output-dir results/simple_maze_quick_summary
 """
 
 import argparse
+import json
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -64,8 +73,69 @@ def evaluate(model: CRAR, observations: np.ndarray, states: np.ndarray, next_ind
     }
 
 
+MEASURES = ("trustworthiness", "transition_accuracy", "spread")
+
+
+def aggregate_runs(folders: list[Path], output_dir: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """
+    Statistics over seeds of several simple-maze runs: per variant and measure, the mean and IQM with their 95 %
+    stratified-bootstrap intervals (rliable). Runs of one length only; a variant uses the runs that have it.
+
+    :param folders: one folder per run, each with a ``results.json``
+    :param output_dir: where ``summary.json`` and ``summary.md`` go
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstrap
+    :return: the summary
+    """
+    from aggregate import interval_estimates
+
+    runs = [json.loads((folder / "results.json").read_text()) for folder in folders]
+    lengths = {(run["gradient_steps"], run.get("stop_gradient_next", False)) for run in runs}
+    if len(lengths) != 1:
+        raise SystemExit(f"--aggregate: the runs differ in (gradient_steps, stop_gradient_next): {sorted(lengths)}")
+    seeds = [int(run["seed"]) for run in runs]
+    if len(set(seeds)) != len(seeds):
+        raise SystemExit(f"--aggregate: a seed appears twice: {seeds}")
+    summary: dict[str, Any] = {
+        "seeds": seeds,
+        "gradient_steps": runs[0]["gradient_steps"],
+        "runs": [
+            {"folder": str(f), "argv": run.get("argv"), "commit": run.get("commit")}
+            for f, run in zip(folders, runs, strict=True)
+        ],
+        "variants": {},
+    }
+    for name in VARIANTS:
+        present = [run for run in runs if name in run["variants"]]
+        if present:
+            summary["variants"][name] = {
+                "seeds": [int(run["seed"]) for run in present],
+                **{m: interval_estimates([run["variants"][name][m] for run in present], reps, seed) for m in MEASURES},
+            }
+    lines = [
+        f"Simple maze, seeds {seeds}, {summary['gradient_steps']} gradient steps per variant: mean [95 % CI] and IQM "
+        "over seeds (rliable, stratified bootstrap).",
+        "",
+        "| variant | seeds | " + " | ".join(MEASURES) + " |",
+        "|---|---|" + "---|" * len(MEASURES),
+    ]
+    for name, entry in summary["variants"].items():
+        cells = []
+        for m in MEASURES:
+            e = entry[m]
+            digits = 4 if m == "spread" else 3
+            low, high = e["mean_ci"]
+            cells.append(f"{e['mean']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}] (IQM {e['iqm']:.{digits}f})")
+        lines.append(f"| {name} | {len(entry['seeds'])} | " + " | ".join(cells) + " |")
+    summary["markdown"] = "\n".join(lines) + "\n"
+    write_json(output_dir / "summary.json", summary)
+    (output_dir / "summary.md").write_text(summary["markdown"])
+    return summary
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--aggregate", type=Path, nargs="+", default=None, help="only aggregate these runs' folders")
     parser.add_argument("--gradient-steps", type=int, default=SIMPLE_MAZE.run["gradient_steps"])
     parser.add_argument("--transitions", type=int, default=SIMPLE_MAZE.run["transitions"])
     parser.add_argument("--seed", type=int, default=0)
@@ -75,6 +145,11 @@ def main() -> None:
     )
     add_common_arguments(parser, OUTPUT_DIR, threads=0, quick=f"{QUICK['gradient_steps']} gradient steps per variant")
     args = parser.parse_args()
+    if args.aggregate is not None:
+        if args.output_dir == Path(OUTPUT_DIR):
+            parser.error("--aggregate needs --output-dir (where the summary goes)")
+        print(aggregate_runs(args.aggregate, args.output_dir)["markdown"])
+        return
     apply_quick(args, QUICK, OUTPUT_DIR)
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)

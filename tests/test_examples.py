@@ -54,6 +54,25 @@ def test_simple_maze_writes_metrics_and_figures(tmp_path, run_example):
     assert not (tmp_path / "dataset.pkl").exists()
 
 
+def test_simple_maze_aggregates_seeds(tmp_path, run_example):
+    folders = []
+    for seed, value in enumerate([0.9, 0.7, 0.8]):
+        folder = tmp_path / f"seed{seed}"
+        folder.mkdir()
+        variants = {"crar": {"trustworthiness": value, "transition_accuracy": value / 2, "spread": 1.0}}
+        if seed < 2:
+            variants["no_Ld"] = {"trustworthiness": 0.5, "transition_accuracy": 0.0, "spread": 0.001}
+        run = {"seed": seed, "gradient_steps": 30, "stop_gradient_next": False, "variants": variants, "argv": ["x"]}
+        (folder / "results.json").write_text(json.dumps(run))
+        folders.append(str(folder))
+    run_example("simple_maze.py", "--aggregate", *folders, "--output-dir", str(tmp_path / "summary"))
+    summary = json.loads((tmp_path / "summary" / "summary.json").read_text())
+    crar = summary["variants"]["crar"]
+    assert summary["seeds"] == [0, 1, 2] and crar["seeds"] == [0, 1, 2] and summary["variants"]["no_Ld"]["seeds"] == [0, 1]
+    assert abs(crar["trustworthiness"]["mean"] - 0.8) < 1e-9 and 0.7 - 1e-9 <= crar["trustworthiness"]["mean_ci"][0] < 0.8
+    assert "| crar | 3 |" in (tmp_path / "summary" / "summary.md").read_text()
+
+
 def test_key_maze_writes_one_result_file_per_agent_and_seed(tmp_path, run_example):
     run_example(
         "key_maze.py",
