@@ -20,6 +20,8 @@ from sb3_crar.policies import CRARPolicy
 
 PLANNING_DEPTHS = [0, 1, 3, 6]
 PLANNING_BATCHES = [1, 16]
+#: The timed calls of each configuration are spread over this many rounds, every depth in each round.
+PLANNING_ROUNDS = 5
 
 
 def batched_act(policy: CRARPolicy, obs: th.Tensor, branching: list[int]) -> th.Tensor:
@@ -94,25 +96,41 @@ def bench_planning(budget: Budget) -> dict[str, Any]:
             obs_np = all_obs[:n_obs]
             obs = th.as_tensor(obs_np)
             n_rec = min(n_obs, budget.recursive_max_obs)
-            d0: dict[str, float] = {}
+            # Warm-up, FLOPs and the recursive planner, depth by depth; then the timed calls of every depth
+            # interleaved round by round, so that a change of the machine's load reaches all depths alike.
+            acts: dict[int, Any] = {}
+            q_batched_of: dict[int, th.Tensor] = {}
             for depth in PLANNING_DEPTHS:
                 branching = resolve_branching(None, depth, policy.n_actions)
                 model.planning_depth = depth
                 with th.no_grad():
+                    acts[depth] = partial(batched_act, policy, obs, branching)
                     if depth not in flops_per_action:  # counted on the smallest batch: the work is linear in it
-                        flops_per_action[depth] = count_flops(partial(batched_act, policy, obs, branching))[0] / n_obs
-                    q_batched = batched_act(policy, obs, branching)  # warm-up, and compared with the recursive planner
-                    batched = repeat(partial(batched_act, policy, obs, branching), budget.plan_repeats, budget.plan_min_time_s)
-                    ms: dict[str, float | None] = {"batched": median_ms(batched, n_obs), "predict": None}
+                        flops_per_action[depth] = count_flops(acts[depth])[0] / n_obs
+                    q_batched_of[depth] = acts[depth]()  # warm-up, and compared with the recursive planner
                     if budget.measure_predict:
                         policy.predict(obs_np, deterministic=True)
-                        predict_fn = partial(policy.predict, obs_np, deterministic=True)
-                        predict = repeat(predict_fn, budget.plan_repeats, budget.plan_min_time_s)
-                        ms["predict"] = median_ms(predict, n_obs)
                     if (n_rec, depth) not in recursive_cache:
                         act = partial(recursive_act, policy, obs[:n_rec], branching)
                         runs = [timed(act) for _ in range(max(budget.recursive_repeats, 1))]
                         recursive_cache[(n_rec, depth)] = (median_ms([t for t, _ in runs], n_rec), runs[0][1])
+            samples: dict[tuple[str, int], list[float]] = {}
+            per_round = (max(1, -(-budget.plan_repeats // PLANNING_ROUNDS)), budget.plan_min_time_s / PLANNING_ROUNDS)
+            for _ in range(PLANNING_ROUNDS):
+                for depth in PLANNING_DEPTHS:
+                    model.planning_depth = depth
+                    with th.no_grad():
+                        samples.setdefault(("batched", depth), []).extend(repeat(acts[depth], *per_round))
+                        if budget.measure_predict:
+                            predict_fn = partial(policy.predict, obs_np, deterministic=True)
+                            samples.setdefault(("predict", depth), []).extend(repeat(predict_fn, *per_round))
+            d0: dict[str, float] = {}
+            for depth in PLANNING_DEPTHS:
+                branching = resolve_branching(None, depth, policy.n_actions)
+                q_batched = q_batched_of[depth]
+                ms: dict[str, float | None] = {"batched": median_ms(samples[("batched", depth)], n_obs), "predict": None}
+                if budget.measure_predict:
+                    ms["predict"] = median_ms(samples[("predict", depth)], n_obs)
                 ms_recursive, q_recursive = recursive_cache[(n_rec, depth)]
                 agree = bool(th.allclose(q_batched[:n_rec], q_recursive, atol=1e-4, rtol=1e-4))
                 if depth == 0:
@@ -150,6 +168,7 @@ def bench_planning(budget: Budget) -> dict[str, Any]:
             f"timed on the first min(obs, {budget.recursive_max_obs}) observations"
         ),
         "repeats": budget.plan_repeats,
+        "rounds": PLANNING_ROUNDS,
         "min_time_s": budget.plan_min_time_s,
         "recursive_repeats": budget.recursive_repeats,
         "rows": rows,
@@ -168,6 +187,7 @@ def markdown_planning(section: dict[str, Any]) -> list[str]:
         "",
         f"Batched: {section['batched']}; predict: {section['predict']}; recursive: {section['recursive']}. "
         f"Median of at least {section['repeats']} call(s) (repeated for at least {section['min_time_s']:g} s; "
+        f"spread over {section.get('rounds', 1)} rounds, every depth in each round; "
         f"{section['recursive_repeats']} for the recursive planner), divided by the number of observations. "
         "MFLOP: matrix products and convolutions of the batched planner per action (torch.utils.flop_counter, counted "
         "on one observation: the work is linear in the number of observations).",

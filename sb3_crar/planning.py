@@ -173,17 +173,18 @@ def plan(
         def q_values(nodes: th.Tensor) -> th.Tensor:
             return th.zeros(nodes.shape[0], n_actions, device=nodes.device)
 
-        def best(q: th.Tensor, b: int) -> th.Tensor:
+        def best(q: th.Tensor, b: int) -> tuple[th.Tensor, th.Tensor]:
             scores = th.rand(q.shape, generator=generator, device="cpu").to(q.device)
-            return scores.topk(b, dim=1).indices
+            return scores.topk(b, dim=1).indices, q.max(dim=1).values
 
     else:
 
         def q_values(nodes: th.Tensor) -> th.Tensor:
             return model.q_values(nodes)
 
-        def best(q: th.Tensor, b: int) -> th.Tensor:
-            return q.topk(b, dim=1).indices
+        def best(q: th.Tensor, b: int) -> tuple[th.Tensor, th.Tensor]:
+            top = q.topk(b, dim=1)  # sorted: its first value is the node's max
+            return top.indices, top.values[:, 0]
 
     q_root = q_values(x)
     batch, n_actions = q_root.shape
@@ -197,8 +198,8 @@ def plan(
     leaf_values: list[th.Tensor] = []  # level ℓ: V_0 = max_a Q(node, a), (n_nodes_ℓ,)
     root_actions = th.empty(0)
     for level, b in enumerate(branching):
-        leaf_values.append(q.max(dim=1).values)
-        selected = best(q, b)  # (n_nodes, b)
+        selected, node_max = best(q, b)  # the b chosen actions (n_nodes, b) and max_a Q(node, a)
+        leaf_values.append(node_max)
         if level == 0:
             root_actions = selected
         parents = nodes.repeat_interleave(b, dim=0)

@@ -42,14 +42,69 @@ DEFAULT_NET_ARCH: dict[str, list[int]] = {
 }
 
 
+class InferenceWeights:
+    """
+    Tensors derived from some parameters for inference (e.g. transposed weights), rebuilt whenever one of the
+    parameters changes: an optimizer step, ``load_state_dict`` or a polyak update (each bumps the parameter's version
+    counter), or a move to another device (which swaps its storage).
+
+    :param parameters: the parameters the tensors derive from (the same objects live through all of the above)
+    :param build: computes the derived tensors from the parameters' current values (called without gradient)
+    """
+
+    def __init__(self, parameters: list[nn.Parameter], build: Any):
+        self.parameters = parameters
+        self.build = build
+        self._key: tuple[tuple[int, int], ...] | None = None
+        self._value: Any = None
+
+    def get(self) -> Any:
+        """:return: the derived tensors, up to date with the parameters"""
+        key = tuple((param.data_ptr(), param._version) for param in self.parameters)
+        if key != self._key:
+            with th.no_grad():
+                self._value = self.build()
+            self._key = key
+        return self._value
+
+
 class MLP(nn.Sequential):
     """
     Dense layers: an ``nn.Sequential`` of ``Linear`` and activation modules (so its parameters keep the usual names),
     whose forward calls ``F.linear`` and ``th.tanh`` directly instead of calling each module. The same function with
     less Python overhead per layer: these heads are small, and the planner calls them on a few nodes at a time.
+
+    Without gradient (acting, planning, the targets of a step) on a batch of vectors, each layer is one ``th.addmm``
+    on weights kept transposed and contiguous (:class:`InferenceWeights`): about half the time of ``F.linear`` on
+    these small layers.
     """
 
+    _inference: InferenceWeights | None = None
+
+    def _inference_layers(self) -> list[tuple[str, Any]]:
+        layers: list[tuple[str, Any]] = []
+        for module in self:
+            if isinstance(module, nn.Linear):
+                bias = module.bias if module.bias is not None else th.zeros(module.out_features, device=module.weight.device)
+                layers.append(("linear", (bias.detach(), module.weight.detach().t().contiguous())))
+            elif isinstance(module, nn.Tanh):
+                layers.append(("tanh", None))
+            else:
+                layers.append(("module", module))
+        return layers
+
     def forward(self, x: th.Tensor) -> th.Tensor:
+        if x.dim() == 2 and not th.is_grad_enabled():
+            if self._inference is None:
+                self._inference = InferenceWeights(list(self.parameters()), self._inference_layers)
+            for kind, value in self._inference.get():
+                if kind == "linear":
+                    x = th.addmm(value[0], x, value[1])
+                elif kind == "tanh":
+                    x = th.tanh(x)
+                else:
+                    x = value(x)
+            return x
         for module in self:
             if isinstance(module, nn.Linear):
                 x = F.linear(x, module.weight, module.bias)
@@ -357,6 +412,86 @@ class ActionConditionedHead(nn.Module):
 
     def forward(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
         return self.body(self.condition(x, actions))
+
+
+class FusedModelStep:
+    """
+    The transition, reward and discount heads of a vector abstract state as one inference-only computation: what the
+    planner calls at every tree level, in fewer and larger operations. The same function as the three heads (up to
+    floating-point rounding): their first layers, which all read the same input (x, one-hot a), become one matrix
+    product whose one-hot part is a row lookup, ``W [x; e_a] + b = W_x x + (W_a^T + b)[a]``; the reward and discount
+    networks (of equal depth) then run as one network with block-diagonal weights.
+
+    The fused weights are rebuilt whenever a parameter of the heads changes (:class:`InferenceWeights`).
+
+    :param transition: τ's head
+    :param reward: ρ's head
+    :param discount: g's head
+    """
+
+    def __init__(
+        self, transition: "ActionConditionedHead", reward: "ActionConditionedHead", discount: "ActionConditionedHead"
+    ):
+        self.heads = (transition, reward, discount)
+        self.weights = InferenceWeights([param for head in self.heads for param in head.parameters()], self._build)
+
+    @staticmethod
+    def supports(transition: nn.Module, reward: nn.Module, discount: nn.Module) -> bool:
+        """
+        :return: whether the three heads are dense tanh networks of a vector abstract state, with reward and discount
+            of the same depth (what the fusion handles)
+        """
+        layers = []
+        for head in (transition, reward, discount):
+            body = getattr(head, "body", None)
+            if not isinstance(body, MLP) or len(getattr(head, "latent_shape", ())) != 1:
+                return False
+            kinds = [type(m) for m in body]
+            if kinds[-1] is not nn.Linear or any(k not in (nn.Linear, nn.Tanh) for k in kinds):
+                return False
+            if any(kinds[i] is kinds[i + 1] for i in range(len(kinds) - 1)):
+                return False
+            layers.append(kinds.count(nn.Linear))
+        return layers[1] == layers[2]
+
+    def _build(self) -> dict[str, Any]:
+        bodies = [head.body for head in self.heads]
+        assert all(isinstance(body, MLP) for body in bodies)  # see supports()
+        transition, reward, discount = ([m for m in body.children() if isinstance(m, nn.Linear)] for body in bodies)
+        latent = self.heads[0].latent_shape[0]
+        first = [transition[0], reward[0], discount[0]]
+        weight = th.cat([layer.weight for layer in first])  # (H_τ + H_ρ + H_g, latent + n_actions)
+        bias = th.cat([layer.bias for layer in first])
+        return {
+            "first_x": weight[:, :latent].t().contiguous(),
+            "first_table": (weight[:, latent:].t() + bias).contiguous(),  # (n_actions, H): W_a^T + b
+            "split": transition[0].out_features,
+            "transition": [(layer.bias, layer.weight.t().contiguous()) for layer in transition[1:]],
+            "reward_discount": [
+                (th.cat([r.bias, g.bias]), th.block_diag(r.weight, g.weight).t().contiguous())
+                for r, g in zip(reward[1:], discount[1:], strict=True)
+            ],
+        }
+
+    def __call__(self, x: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        :param x: abstract states ``(batch, latent_dim)``
+        :param actions: one action per state ``(batch,)``
+        :return: ρ(x, a) ``(batch,)``, g(x, a) ``(batch,)`` and x + τ(x, a)
+        """
+        w = self.weights.get()
+        hidden = th.tanh(th.addmm(w["first_table"].index_select(0, actions.long().flatten()), x, w["first_x"]))
+        h_tau, h_rg = hidden[:, : w["split"]], hidden[:, w["split"] :]
+        out = [h_tau, h_rg]
+        for i, chain in enumerate((w["transition"], w["reward_discount"])):
+            h = out[i]
+            for j, (bias, weight_t) in enumerate(chain):
+                h = th.addmm(bias, h, weight_t)
+                if j < len(chain) - 1:
+                    h = th.tanh(h)
+            out[i] = h
+        tau, reward_discount = out
+        return reward_discount[:, 0], reward_discount[:, 1], x + tau
 
 
 def make_transition_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[int]) -> ActionConditionedHead:
@@ -701,6 +836,9 @@ class CRARPolicy(BasePolicy):
             self.latent_shape, n_act, arch["structured_head"] if structured else arch["discount"]
         )
         self.q_net = make_q_net(self.latent_shape, n_act, q_hidden)
+        self._fused_model_step: FusedModelStep | None = None
+        if FusedModelStep.supports(self.transition_net, self.reward_net, self.discount_net):
+            self._fused_model_step = FusedModelStep(self.transition_net, self.reward_net, self.discount_net)
         self.decoder_net: nn.Module | None = None
         if self.with_decoder:
             self.decoder_net = make_decoder(self.latent_shape, self.observation_space, arch["decoder"])
@@ -771,12 +909,15 @@ class CRARPolicy(BasePolicy):
     def model_step(self, x: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
         ρ(x, a), g(x, a) and x' = x + τ(x, a) together, the action-conditioned input built once for the three heads
-        (what the planner needs at every tree level).
+        (what the planner needs at every tree level). Without gradient, on a vector abstract state with the dense
+        heads, one fused computation (:class:`FusedModelStep`).
 
         :param x: abstract states, shape ``(batch, *latent_shape)``
         :param actions: the actions, shape ``(batch,)``
         :return: the rewards ``(batch,)``, the discounts ``(batch,)`` and the next abstract states
         """
+        if self._fused_model_step is not None and not th.is_grad_enabled():
+            return self._fused_model_step(x, actions)
         conditioned = self.transition_net.condition(x, actions)
         reward = self.reward_net.body(conditioned).squeeze(-1)
         discount = self.discount_net.body(conditioned).squeeze(-1)

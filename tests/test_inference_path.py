@@ -1,0 +1,91 @@
+"""The no-gradient fast paths of the heads (transposed-weight MLPs, the fused model step) compute the same function
+as the modules, and follow every change of the parameters."""
+
+import pytest
+import torch as th
+
+from sb3_crar import CRAR
+from sb3_crar.policies import FusedModelStep, create_mlp
+
+
+def unfused_model_step(policy, x, actions):
+    conditioned = policy.transition_net.condition(x, actions)
+    return (
+        policy.reward_net.body(conditioned).squeeze(-1),
+        policy.discount_net.body(conditioned).squeeze(-1),
+        x + policy.transition_net.body(conditioned),
+    )
+
+
+def test_mlp_inference_path_matches_and_follows_updates():
+    th.manual_seed(0)
+    mlp = create_mlp(5, [7, 3], 2)
+    x = th.randn(6, 5)
+    with th.enable_grad():
+        reference = mlp(x)
+    with th.no_grad():
+        th.testing.assert_close(mlp(x), reference)
+        for param in mlp.parameters():
+            param.mul_(0.5)  # an in-place update, as an optimizer step
+        with th.enable_grad():
+            reference = mlp(x).detach()
+        th.testing.assert_close(mlp(x), reference)
+        mlp.load_state_dict({k: th.zeros_like(v) for k, v in mlp.state_dict().items()})
+        assert th.count_nonzero(mlp(x)) == 0
+
+
+def test_fused_model_step_matches_the_heads_through_training_and_loading(tmp_path):
+    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(latent_dim=4), buffer_size=200, learning_starts=50, seed=0)
+    policy = model.policy
+    assert isinstance(policy._fused_model_step, FusedModelStep)
+    x = th.randn(10, 4)
+    actions = th.tensor([0, 1] * 5)
+
+    def check():
+        with th.no_grad():
+            fused = policy.model_step(x, actions)
+            for got, expected in zip(fused, unfused_model_step(policy, x, actions), strict=True):
+                th.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+        return fused[2].clone()
+
+    before = check()
+    model.learn(120)  # optimizer steps change the heads in place
+    after = check()
+    assert not th.allclose(before, after)
+    model.save(tmp_path / "model")
+    loaded = CRAR.load(tmp_path / "model")
+    with th.no_grad():
+        th.testing.assert_close(loaded.policy.model_step(x, actions)[2], after)
+    # With gradient, model_step is the modules' own computation.
+    out = policy.model_step(x, actions)
+    assert out[2].requires_grad
+
+
+def test_fused_model_step_only_where_it_applies():
+    structured = CRAR("CnnPolicy", "CRAR/KeyMaze-v0", policy_kwargs=dict(latent_channels=3), buffer_size=10, seed=0)
+    assert structured.policy._fused_model_step is None
+    uneven = CRAR(
+        "MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=dict(reward=[8], discount=[8, 8])), buffer_size=10, seed=0
+    )
+    assert uneven.policy._fused_model_step is None
+    x, actions = th.randn(3, uneven.policy.latent_dim), th.tensor([0, 1, 0])
+    with th.no_grad():
+        for got, expected in zip(
+            uneven.policy.model_step(x, actions), unfused_model_step(uneven.policy, x, actions), strict=True
+        ):
+            th.testing.assert_close(got, expected)
+
+
+@pytest.mark.parametrize("depth", [1, 3])
+def test_planning_is_deterministic_and_matches_the_modules(depth):
+    from sb3_crar._reference import reference_plan
+    from sb3_crar.planning import plan, resolve_branching
+
+    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(latent_dim=3), buffer_size=10, seed=0)
+    policy = model.policy
+    x = th.randn(5, 3)
+    branching = resolve_branching(None, depth, policy.n_actions)
+    with th.no_grad():
+        first = plan(policy, x, branching)[1]
+        th.testing.assert_close(plan(policy, x, branching)[1], first, rtol=0, atol=0)
+        th.testing.assert_close(first, reference_plan(policy, x, branching)[1], rtol=1e-5, atol=1e-5)
