@@ -55,12 +55,12 @@ class InferenceWeights:
     def __init__(self, parameters: list[nn.Parameter], build: Any):
         self.parameters = parameters
         self.build = build
-        self._key: tuple[tuple[int, int], ...] | None = None
+        self._key: list[tuple[int, int]] | None = None
         self._value: Any = None
 
     def get(self) -> Any:
         """:return: the derived tensors, up to date with the parameters"""
-        key = tuple((param.data_ptr(), param._version) for param in self.parameters)
+        key = [(param.data_ptr(), param._version) for param in self.parameters]
         if key != self._key:
             with th.no_grad():
                 self._value = self.build()
@@ -81,30 +81,37 @@ class MLP(nn.Sequential):
 
     _inference: InferenceWeights | None = None
 
-    def _inference_layers(self) -> list[tuple[str, Any]]:
-        layers: list[tuple[str, Any]] = []
+    def _inference_layers(self) -> list[tuple[th.Tensor, th.Tensor, bool]]:
+        """:return: ``(bias, transposed weight, tanh after it)`` per linear layer"""
+        layers = []
         for module in self:
             if isinstance(module, nn.Linear):
                 bias = module.bias if module.bias is not None else th.zeros(module.out_features, device=module.weight.device)
-                layers.append(("linear", (bias.detach(), module.weight.detach().t().contiguous())))
-            elif isinstance(module, nn.Tanh):
-                layers.append(("tanh", None))
-            else:
-                layers.append(("module", module))
+                layers.append((bias.detach(), module.weight.detach().t().contiguous(), False))
+            else:  # a Tanh after a Linear (see _dense_tanh)
+                layers[-1] = (*layers[-1][:2], True)
         return layers
+
+    def _dense_tanh(self) -> bool:
+        """:return: whether the layers are Linear, each followed by at most one Tanh (the inference path's case)"""
+        previous: type[nn.Module] | None = None
+        for module in self:
+            kind = type(module)
+            if kind not in (nn.Linear, nn.Tanh) or (kind is nn.Tanh and previous is not nn.Linear):
+                return False
+            previous = kind
+        return True
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         if x.dim() == 2 and not th.is_grad_enabled():
-            if self._inference is None:
+            if self._inference is None and self._dense_tanh():
                 self._inference = InferenceWeights(list(self.parameters()), self._inference_layers)
-            for kind, value in self._inference.get():
-                if kind == "linear":
-                    x = th.addmm(value[0], x, value[1])
-                elif kind == "tanh":
-                    x = th.tanh(x)
-                else:
-                    x = value(x)
-            return x
+            if self._inference is not None:
+                for bias, weight_t, tanh in self._inference.get():
+                    x = th.addmm(bias, x, weight_t)
+                    if tanh:
+                        x = th.tanh(x)
+                return x
         for module in self:
             if isinstance(module, nn.Linear):
                 x = F.linear(x, module.weight, module.bias)
