@@ -196,12 +196,18 @@ def plan(
     rewards: list[th.Tensor] = []  # level ℓ: (n_nodes_ℓ, b_ℓ)
     discounts: list[th.Tensor] = []
     leaf_values: list[th.Tensor] = []  # level ℓ: V_0 = max_a Q(node, a), (n_nodes_ℓ,)
-    root_actions = th.empty(0)
+    # Every action expanded at the root (the default): in action order, so that Q_plan needs no gather or scatter.
+    all_at_root = branching[0] == n_actions and not model_based_only
+    root_actions = th.arange(n_actions, device=x.device).expand(batch, n_actions) if all_at_root else th.empty(0)
     for level, b in enumerate(branching):
-        selected, node_max = best(q, b)  # the b chosen actions (n_nodes, b) and max_a Q(node, a)
-        leaf_values.append(node_max)
         if level == 0:
-            root_actions = selected
+            if not all_at_root:
+                root_actions = best(q, b)[0]
+            selected = root_actions
+            leaf_values.append(q_root.new_empty(0))  # the root's V_0 is never used
+        else:
+            selected, node_max = best(q, b)  # the b chosen actions (n_nodes, b) and max_a Q(node, a)
+            leaf_values.append(node_max)
         parents = nodes.repeat_interleave(b, dim=0)
         reward, discount, nodes = model_step(model, parents, selected.reshape(-1))
         rewards.append(reward.view(-1, b))
@@ -218,6 +224,9 @@ def plan(
 
     # Root: Q_plan^D(x, a) = Q(x, a) + Σ_{d=1..D} [ρ(x, a) + g(x, a) · V_{d-1}(x + τ(x, a))].
     child = values.view(depth, batch, branching[0])
-    q_plan_selected = q_root.gather(1, root_actions) + (rewards[0] + discounts[0] * child).sum(dim=0)
-    q_plan = th.full_like(q_root, -th.inf).scatter(1, root_actions, q_plan_selected)
+    backed_up_root = (rewards[0] + discounts[0] * child).sum(dim=0)
+    if all_at_root:
+        q_plan = q_root + backed_up_root
+    else:
+        q_plan = th.full_like(q_root, -th.inf).scatter(1, root_actions, q_root.gather(1, root_actions) + backed_up_root)
     return q_plan.argmax(dim=1), q_plan

@@ -469,15 +469,25 @@ class FusedModelStep:
         first = [transition[0], reward[0], discount[0]]
         weight = th.cat([layer.weight for layer in first])  # (H_τ + H_ρ + H_g, latent + n_actions)
         bias = th.cat([layer.bias for layer in first])
-        return {
-            "first_x": weight[:, :latent].t().contiguous(),
-            "first_table": (weight[:, latent:].t() + bias).contiguous(),  # (n_actions, H): W_a^T + b
-            "split": transition[0].out_features,
+        split, width = transition[0].out_features, weight.shape[0]
+        chains: dict[str, list[tuple[th.Tensor, th.Tensor]]] = {
             "transition": [(layer.bias, layer.weight.t().contiguous()) for layer in transition[1:]],
             "reward_discount": [
                 (th.cat([r.bias, g.bias]), th.block_diag(r.weight, g.weight).t().contiguous())
                 for r, g in zip(reward[1:], discount[1:], strict=True)
             ],
+        }
+        # Each chain's first layer reads the whole shared hidden layer, with zero weights on the other chain's part
+        # (no slicing of the hidden layer).
+        for name, rows in (("transition", slice(0, split)), ("reward_discount", slice(split, width))):
+            layer_bias, weight_t = chains[name][0]
+            padded = weight_t.new_zeros(width, weight_t.shape[1])
+            padded[rows] = weight_t
+            chains[name][0] = (layer_bias, padded)
+        return {
+            "first_x": weight[:, :latent].t().contiguous(),
+            "first_table": (weight[:, latent:].t() + bias).contiguous(),  # (n_actions, H): W_a^T + b
+            **chains,
         }
 
     def __call__(self, x: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
@@ -487,18 +497,18 @@ class FusedModelStep:
         :return: ρ(x, a) ``(batch,)``, g(x, a) ``(batch,)`` and x + τ(x, a)
         """
         w = self.weights.get()
-        hidden = th.tanh(th.addmm(w["first_table"].index_select(0, actions.long().flatten()), x, w["first_x"]))
-        h_tau, h_rg = hidden[:, : w["split"]], hidden[:, w["split"] :]
-        out = [h_tau, h_rg]
-        for i, chain in enumerate((w["transition"], w["reward_discount"])):
-            h = out[i]
+        hidden = th.tanh(th.addmm(w["first_table"].index_select(0, actions.flatten()), x, w["first_x"]))
+        out = []
+        for chain in (w["transition"], w["reward_discount"]):
+            h = hidden
             for j, (bias, weight_t) in enumerate(chain):
                 h = th.addmm(bias, h, weight_t)
                 if j < len(chain) - 1:
                     h = th.tanh(h)
-            out[i] = h
+            out.append(h)
         tau, reward_discount = out
-        return reward_discount[:, 0], reward_discount[:, 1], x + tau
+        reward, discount = reward_discount.unbind(1)
+        return reward, discount, x + tau
 
 
 def make_transition_net(latent_shape: tuple[int, ...], n_actions: int, hidden: list[int]) -> ActionConditionedHead:
