@@ -94,12 +94,16 @@ CartPole-v1:
 # MiniGrid (not in the paper; pip install "sb3-crar[minigrid]"): the full grid as RGB images, 8 pixels per cell
 # (crar_envs.MiniGridPixels: MiniGrid's RGBImgObsWrapper + ImgObsWrapper, channel-first), 7 discrete actions, reward
 # 1 - 0.9 * steps / max_steps on reaching the goal, else 0. Based on: rl-baselines3-zoo's MiniGrid entries (its
-# PPO ones: gamma 0.99, 1e5 steps for the 5x5 grids, 5e6 for FourRooms; its DQN file has no MiniGrid entry) and its
-# DQN Atari entry for the off-policy settings (train_freq 4, target refresh every 1000 gradient steps, epsilon
-# decaying over 10 % of the run to 0.01); RMSprop 5e-4 and batch 32 as in the paper. The encoder is CRARCnnEncoder
-# with NatureCNN's strided convolutions (convs='nature'): with the paper's stride-1 trunk, 40x40x3 images made
-# CRAR about 7x slower per step than DQN with NatureCNN (as reported). An 8-feature abstract state, planning depth 1.
-# Not tuned, and not yet run to the end: see examples/minigrid_vs_dqn.py for the CRAR-vs-DQN comparison.
+# PPO ones: 1e5 steps for the 5x5 grids, 5e6 for FourRooms; its DQN file has no MiniGrid entry), train_freq 4 as in
+# its DQN Atari entry, RMSprop 5e-4 and batch 32 as in the paper. gamma 0.9 (the paper's, not the zoo PPO's 0.99):
+# with 0.99 the Q-values of neighbouring actions differ by about 1 %, and SB3's DQN (NatureCNN or this encoder)
+# and CRAR learned greedy policies worse than random on Empty-5x5/8x8 and DoorKey-5x5 (seed 0, 2e4-1e5 steps);
+# with 0.9, DQN solved Empty-5x5 in 12k steps. The target is refreshed every 250 gradient steps (1000 environment
+# steps), and epsilon decays from 1 to 0.05 over 30 % of the run: the Atari entry's 1000 gradient steps and 10 %
+# left too few target refreshes and too little exploration in 1e5 steps. The encoder is CRARCnnEncoder with
+# NatureCNN's strided convolutions (convs='nature'): with the paper's stride-1 trunk, 40x40x3 images made CRAR
+# about 7x slower per step than DQN with NatureCNN. An 8-feature abstract state, planning depth 1.
+# examples/minigrid_vs_dqn.py compares CRAR with DQN on these settings (results in docs/results.md).
 MiniGrid-Empty-8x8-v0: &minigrid-defaults
   env_wrapper:
     - crar_envs.MiniGridPixels:
@@ -108,15 +112,15 @@ MiniGrid-Empty-8x8-v0: &minigrid-defaults
   policy: 'CnnPolicy'
   learning_rate: !!float 5e-4
   buffer_size: 50000
-  learning_starts: 5000
+  learning_starts: 1000
   batch_size: 32
-  gamma: 0.99
+  gamma: 0.9
   train_freq: 4
   gradient_steps: 1
-  target_update_interval: 1000
-  exploration_fraction: 0.1
+  target_update_interval: 250
+  exploration_fraction: 0.3
   exploration_initial_eps: 1.0
-  exploration_final_eps: 0.01
+  exploration_final_eps: 0.05
   planning_depth: 1
   policy_kwargs: "dict(latent_dim=8, features_extractor_kwargs=dict(convs='nature'))"
 

@@ -60,7 +60,7 @@ def test_zoo_entries_use_the_wrapper_and_the_strided_encoder():
     config = yaml.safe_load((resources.files("sb3_crar") / "crar.yml").read_text())
     for env_id in ZOO_ENVS:
         entry = config[env_id]
-        assert entry["policy"] == "CnnPolicy" and entry["planning_depth"] == 1 and entry["gamma"] == 0.99
+        assert entry["policy"] == "CnnPolicy" and entry["planning_depth"] == 1 and entry["gamma"] == 0.9
         policy_kwargs = eval(entry["policy_kwargs"], {"dict": dict})  # the zoo evaluates the string too
         assert policy_kwargs["features_extractor_kwargs"]["convs"] == "nature"
         wrapper = rl_zoo3_utils.get_wrapper_class(entry)  # how the zoo reads env_wrapper
@@ -84,7 +84,7 @@ def test_zoo_trains_on_minigrid(tmp_path):
     )
     assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     model = CRAR.load(tmp_path / "crar" / "MiniGrid-DoorKey-5x5-v0_1" / "MiniGrid-DoorKey-5x5-v0.zip", buffer_size=1)
-    assert model.observation_space.shape == (3, 40, 40) and model.planning_depth == 1 and model.gamma == 0.99
+    assert model.observation_space.shape == (3, 40, 40) and model.planning_depth == 1 and model.gamma == 0.9
 
 
 def test_example_script_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
@@ -101,8 +101,8 @@ def test_example_script_writes_one_file_per_algo_env_and_seed(tmp_path, run_exam
         assert set(result["final"]) == {algo} and 0.0 <= result["final"][algo] <= 1.0
         assert [row["timesteps"] for row in result["history"]] == [100, 200]
         assert result["history"][-1]["gradient_steps"] > 0
-        assert result["settings"]["observation_shape"] == [3, 40, 40] and result["settings"]["gamma"] == 0.99
-        assert result["settings"]["dqn_target_update_interval"] == 4000  # 1000 gradient steps at train_freq 4
+        assert result["settings"]["observation_shape"] == [3, 40, 40] and result["settings"]["gamma"] == 0.9
+        assert result["settings"]["dqn_target_update_interval"] == 1000  # 250 gradient steps at train_freq 4
     # examples/aggregate.py reads them: one interval per algorithm
     pytest.importorskip("rliable")
     spec = importlib.util.spec_from_file_location("aggregate", ROOT / "examples" / "aggregate.py")
