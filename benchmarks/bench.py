@@ -146,6 +146,10 @@ def guard_cost(steps: dict[str, Any], repeats: int = 2000) -> dict[str, Any]:
     return {"us_per_check": 1e6 * seconds, "fraction_of_step": 1000.0 * seconds / row["ms_per_step"], "terms": len(terms)}
 
 
+#: The sections, in the order they run.
+SECTIONS = ("memory", "gradient_step", "guard", "planning", "throughput")
+
+
 # -- report -------------------------------------------------------------------------------------------------------------
 def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     """
@@ -155,11 +159,12 @@ def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     :return: one entry per check with its value, threshold and verdict
     """
     checks: list[tuple[str, float, str, float, str]] = []
-    crar_rows = [r for r in results["gradient_step"]["rows"] if r["algo"] == "CRAR" and r["loss_mode"] == "sum"]
+    steps = results.get("gradient_step", {"rows": []})
+    crar_rows = [r for r in steps["rows"] if r["algo"] == "CRAR" and r["loss_mode"] == "sum"]
     reference = [r for r in crar_rows if not r["options"]]
     for r in reference:
         if r["speedup_vs_baseline"] is not None:
-            how = f"{r['env']}, {r['latent']}, vs {results['gradient_step']['baseline_commit']}"
+            how = f"{r['env']}, {r['latent']}, vs {steps['baseline_commit']}"
             checks.append(("speedup", r["speedup_vs_baseline"], ">=", 2.5, how))
     for r in reference:
         if r["env"] == "CRAR/KeyMaze-v0":
@@ -167,21 +172,26 @@ def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     for r in reference:
         if r["latent"].startswith("vector"):
             checks.append(("step_ratio", r["ratio_to_dqn"], "<=", 1.5, f"{r['env']}, same encoder and Q head"))
-    for r in results["planning"]["rows"]:
+    planning_rows = results.get("planning", {"rows": []})["rows"]
+    for r in planning_rows:
         if r["n_obs"] == 1 and r["depth"] == 3 and "vector" in r["model"]:
             checks.append(("planning_d3", r["batched_ratio_to_d0"], "<=", 2.0, f"{r['model']}, encode + plan"))
             if r["predict_ratio_to_d0"] is not None:
                 checks.append(("planning_d3", r["predict_ratio_to_d0"], "<=", 2.0, f"{r['model']}, policy.predict"))
-    crar_learn = next(r for r in results["throughput"]["learn"]["rows"] if r["algo"] == "CRAR")
-    checks.append(("learn_overhead", crar_learn["outside_train_fraction"], "<=", 0.10, crar_learn["setting"]))
-    guard = results["guard"]
-    checks.append(("guard_cost", guard["fraction_of_step"], "<", 0.03, f"{guard['us_per_check']:.0f} µs per check, Catcher"))
-    for r in results["planning"]["rows"]:
+    if "throughput" in results:
+        crar_learn = next(r for r in results["throughput"]["learn"]["rows"] if r["algo"] == "CRAR")
+        checks.append(("learn_overhead", crar_learn["outside_train_fraction"], "<=", 0.10, crar_learn["setting"]))
+    if "guard" in results:
+        guard = results["guard"]
+        how = f"{guard['us_per_check']:.0f} µs per check, Catcher"
+        checks.append(("guard_cost", guard["fraction_of_step"], "<", 0.03, how))
+    for r in planning_rows:
         if r["n_obs"] == 1 and r["depth"] == 6:
             checks.append(("batched_speedup_d6", r["speedup_batched_vs_recursive"], ">=", 10.0, r["model"]))
-    plain = next(r for r in results["memory"]["rows"] if not r["optimize_memory_usage"])
-    buffer_gib = max(plain["nbytes_200k"], plain["resident_200k"]) / GIB
-    checks.append(("buffer_gib", buffer_gib, "<", 1.0, "max of nbytes and resident, optimize_memory_usage=False"))
+    if "memory" in results:
+        plain = next(r for r in results["memory"]["rows"] if not r["optimize_memory_usage"])
+        buffer_gib = max(plain["nbytes_200k"], plain["resident_200k"]) / GIB
+        checks.append(("buffer_gib", buffer_gib, "<", 1.0, "max of nbytes and resident, optimize_memory_usage=False"))
     out = []
     for key, value, op, threshold, how in checks:
         passed = value <= threshold if op == "<=" else value >= threshold if op == ">=" else value < threshold
@@ -208,17 +218,22 @@ def markdown(results: dict[str, Any]) -> str:
         f"- Python {machine['python']}, torch {machine['torch']}, stable-baselines3 {machine['stable_baselines3']}, "
         f"numpy {machine['numpy']}",
         f"- torch threads: {machine['torch_threads']}; device: cpu; seed {SEED}; wall time {meta['wall_time_s']:.1f} s",
-        "",
-        "## 1. Gradient step time (batch 32)",
-        "",
-        *markdown_table(results["gradient_step"]),
-        "",
-        f"Non-finite guard (`CRAR._check_finite`, one `isfinite` over the {results['guard']['terms']} loss terms): "
-        f"{results['guard']['us_per_check']:.1f} µs per gradient step, {100 * results['guard']['fraction_of_step']:.2f} % "
-        "of the catcher's step.",
     ]
-    lines += ["", *markdown_planning(results["planning"]), "", *markdown_throughput(results["throughput"])]
-    lines += ["", *markdown_memory(results["memory"])]
+    if "gradient_step" in results:
+        lines += ["", "## 1. Gradient step time (batch 32)", "", *markdown_table(results["gradient_step"])]
+    if "guard" in results:
+        lines += [
+            "",
+            f"Non-finite guard (`CRAR._check_finite`, one `isfinite` over the {results['guard']['terms']} loss terms): "
+            f"{results['guard']['us_per_check']:.1f} µs per gradient step, "
+            f"{100 * results['guard']['fraction_of_step']:.2f} % of the catcher's step.",
+        ]
+    if "planning" in results:
+        lines += ["", *markdown_planning(results["planning"])]
+    if "throughput" in results:
+        lines += ["", *markdown_throughput(results["throughput"])]
+    if "memory" in results:
+        lines += ["", *markdown_memory(results["memory"])]
     lines += [
         "",
         "## Targets",
@@ -257,7 +272,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--profile", action="store_true", help="add where a step's time goes (torch.profiler)")
     parser.add_argument("--baseline", help="a commit of this repository to time side by side, e.g. ed6c3d9")
+    parser.add_argument(
+        "--sections",
+        nargs="+",
+        choices=list(SECTIONS),
+        default=list(SECTIONS),
+        help="run only these sections (guard needs gradient_step; default: all)",
+    )
     args = parser.parse_args(argv)
+    if "guard" in args.sections and "gradient_step" not in args.sections:
+        parser.error("--sections: guard needs gradient_step")
     argv_used = sys.argv[1:] if argv is None else argv
 
     start = time.perf_counter()
@@ -273,6 +297,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "threads": args.threads,
             "seed": SEED,
             "budget": budget.__dict__,
+            "sections": args.sections,
             "machine": machine_description(),
         }
     }
@@ -284,6 +309,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ("throughput", bench_throughput),
     ]
     for name, bench in sections:
+        if name not in args.sections:
+            continue
         section_start = time.perf_counter()
         results[name] = bench(budget)
         results[name]["wall_time_s"] = time.perf_counter() - section_start

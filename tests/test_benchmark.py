@@ -97,3 +97,23 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     report = (tmp_path / "bench.md").read_text()
     assert "torch" in report and "--quick" in report and "threads: 1" in report
     assert "| ms / step |" in report and ("PASS" in report or "MISS" in report)
+
+
+def test_sections_run_alone(tmp_path):
+    def bench(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, str(ROOT / "benchmarks" / "bench.py"), "--quick", "--output-dir", str(tmp_path), *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=150,
+        )
+
+    completed = bench("--sections", "memory")
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    results = json.loads((tmp_path / "bench.json").read_text())
+    assert set(results) == {"meta", "memory", "targets"} and results["meta"]["sections"] == ["memory"]
+    assert [t["target"] for t in results["targets"]] == ["buffer_gib"]
+    assert "## 1. Gradient step" not in (tmp_path / "bench.md").read_text()
+    refused = bench("--sections", "guard")
+    assert refused.returncode != 0 and "guard needs gradient_step" in refused.stderr
