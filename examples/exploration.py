@@ -172,7 +172,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     """
     Statistics over the seeds present in ``<folder>/runs/``: per policy and measure, the mean and IQM with their
     95 % stratified-bootstrap intervals (rliable); novelty against random (probability of improvement, whether the
-    mean intervals separate); per step, the mean distinct top cells with its interval.
+    mean intervals separate); per step, the mean distinct top cells with its interval (:func:`mean_band`).
 
     :param folder: the experiment's folder
     :param reps: bootstrap replications
@@ -198,11 +198,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
         for measure in MEASURES:
             entry[measure] = interval_estimates([run["policies"][name][measure] for run in runs], reps, seed)
         curves = np.array([run["policies"][name]["top_cells_by_step"] for run in runs])
-        by_step = [interval_estimates(curves[:, t].tolist(), reps, seed) for t in range(curves.shape[1])]
-        entry["top_cells_by_step"] = {
-            "mean": [e["mean"] for e in by_step],
-            "ci": [e["mean_ci"] for e in by_step],
-        }
+        entry["top_cells_by_step"] = mean_band(curves, reps, seed)
         summary["policies"][name] = entry
     for name in ("novelty", "novelty_model_only", "novelty_epsilon"):
         if name not in policies or "random" not in policies:
@@ -235,6 +231,24 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     (folder / "summary.md").write_text(summary_markdown(summary))
     plot_top_cells(summary, folder / "top_cells.png")
     return summary
+
+
+def mean_band(curves: np.ndarray, reps: int = 2000, seed: int = 0) -> dict[str, list]:
+    """
+    The mean over seeds of a curve at every step, with its 95 % percentile-bootstrap interval: the seeds resampled
+    with replacement ``reps`` times, the same resample for every step (one task, so the stratified bootstrap of
+    rliable is this plain one; vectorized over the steps instead of one rliable call per step).
+
+    :param curves: one curve per seed, ``(seeds, steps)``
+    :param reps: bootstrap replications
+    :param seed: seed of the resampling
+    :return: ``{"mean": [...], "ci": [[low, high], ...]}``, one entry per step
+    """
+    n = curves.shape[0]
+    index = np.random.default_rng(seed).integers(0, n, size=(reps, n))
+    means = curves[index].mean(axis=1)  # (reps, steps)
+    low, high = np.percentile(means, [2.5, 97.5], axis=0)
+    return {"mean": curves.mean(axis=0).tolist(), "ci": np.stack([low, high], axis=1).tolist()}
 
 
 def _interval(estimate: dict[str, Any], key: str = "mean") -> str:
