@@ -164,8 +164,27 @@ def summarize(episodes: list[list[Cell]], top_rows: set[int]) -> dict[str, Any]:
 
 #: The exploration policies, in the order of the tables and figures.
 POLICIES = ("novelty", "novelty_model_only", "novelty_epsilon", "random")
-#: The measures over seeds: one number per run and policy.
-MEASURES = {"top_cells_mean": "distinct top cells reached", "reach_fraction": "episodes reaching the top part"}
+#: The measures over seeds: one number per run and policy (``top_cells_20``: the distinct top cells reached in the
+#: first 20 steps, read from ``top_cells_by_step``; the others are the run file's own).
+MEASURES = {
+    "top_cells_mean": "distinct top cells reached",
+    "top_cells_20": "distinct top cells in 20 steps",
+    "reach_fraction": "episodes reaching the top part",
+}
+#: The step at which ``top_cells_20`` is read.
+EARLY_STEPS = 20
+
+
+def measure_value(policy: dict[str, Any], measure: str) -> float:
+    """
+    :param policy: one policy's summary in a run file
+    :param measure: a key of :data:`MEASURES`
+    :return: its value
+    """
+    if measure == "top_cells_20":
+        curve = policy["top_cells_by_step"]
+        return float(curve[min(EARLY_STEPS, len(curve) - 1)])
+    return float(policy[measure])
 
 
 def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
@@ -196,7 +215,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     for name in policies:
         entry: dict[str, Any] = {}
         for measure in MEASURES:
-            entry[measure] = interval_estimates([run["policies"][name][measure] for run in runs], reps, seed)
+            entry[measure] = interval_estimates([measure_value(run["policies"][name], measure) for run in runs], reps, seed)
         curves = np.array([run["policies"][name]["top_cells_by_step"] for run in runs])
         entry["top_cells_by_step"] = mean_band(curves, reps, seed)
         summary["policies"][name] = entry
