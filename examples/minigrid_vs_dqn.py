@@ -50,7 +50,9 @@ from sb3_crar import CRAR
 from sb3_crar.policies import DEFAULT_NET_ARCH, CRARCnnEncoder
 
 ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
-ALGOS = ("crar", "dqn")
+#: ``dqn_sb3``: SB3's DQN with its own ``CnnPolicy`` (NatureCNN, 512 ReLU features, Adam, gradient clip 10) and the
+#: entry's shared settings: a reference for what the shared encoder and optimizer cost or buy.
+ALGOS = ("crar", "dqn", "dqn_sb3")
 #: The zoo entry used for an environment that has none.
 FALLBACK_ENTRY = "MiniGrid-Empty-8x8-v0"
 #: Added to the run's seed for the evaluation environment.
@@ -105,9 +107,10 @@ def make_env(env_id: str, tile_size: int, seed: int) -> VecEnv:
 
 def make_model(algo: str, settings: dict[str, Any], env: VecEnv, seed: int) -> BaseAlgorithm:
     """
-    CRAR with the zoo entry's settings, or SB3's DQN with the same encoder, Q head, optimizer and settings.
+    CRAR with the zoo entry's settings, SB3's DQN with the same encoder, Q head, optimizer and settings, or (``dqn_sb3``)
+    SB3's DQN with its default CnnPolicy and the same settings otherwise.
 
-    :param algo: ``"crar"`` or ``"dqn"``
+    :param algo: one of :data:`ALGOS`
     :param settings: from :func:`zoo_settings` (and the command line)
     :param env: the training environment
     :param seed: the run's seed
@@ -125,6 +128,8 @@ def make_model(algo: str, settings: dict[str, Any], env: VecEnv, seed: int) -> B
             seed=seed,
             **shared,
         )
+    if algo == "dqn_sb3":
+        return DQN("CnnPolicy", env, target_update_interval=dqn_target_update_interval(settings), seed=seed, **shared)
     net_arch = policy_kwargs.get("net_arch")
     q_hidden = net_arch if isinstance(net_arch, list) else (net_arch or {}).get("q", DEFAULT_NET_ARCH["q"])
     encoder_kwargs = {
@@ -212,7 +217,7 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     """
     Train one agent, score it, write its result file.
 
-    :param algo: ``"crar"`` or ``"dqn"``
+    :param algo: one of :data:`ALGOS`
     :param env_id: a MiniGrid id
     :param seed: the run's seed
     :param args: the command-line settings
@@ -265,7 +270,7 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", nargs="+", default=[ENVS[0]], help=f"MiniGrid ids (default {ENVS[0]}; the zoo has {ENVS})")
-    parser.add_argument("--algo", nargs="+", choices=ALGOS, default=list(ALGOS), help="agents to train")
+    parser.add_argument("--algo", nargs="+", choices=ALGOS, default=["crar", "dqn"], help="agents to train")
     parser.add_argument("--seed", type=int, nargs="+", default=[0, 1, 2], help="seeds (one result file per algo, env, seed)")
     parser.add_argument("--timesteps", type=int, default=None, help="environment steps (default: the zoo's n_timesteps)")
     parser.add_argument("--buffer-size", type=int, default=None, help="replay buffer size (default: the zoo's)")
