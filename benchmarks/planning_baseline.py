@@ -1,0 +1,119 @@
+"""
+Planning cost against a baseline commit: the ratio of one action's latency at D = 3 to D = 0 (encode + plan, one
+observation, the catcher's vector abstract state, 1 torch thread), for this checkout and for a commit's
+``sb3_crar`` (from ``git archive``, as in ``step.py``), each in a fresh process per round, the two trees alternating
+round by round, so that a change of the machine's load reaches both. Within a process the depths are interleaved in
+blocks of 20 calls. Writes ``benchmarks/results/planning_baseline.{json,md}``::
+
+    python benchmarks/planning_baseline.py --baseline 45a6b79
+"""
+
+import argparse
+import json
+import shlex
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from helpers import machine_description
+from step import ROOT, checkout_baseline
+
+DEPTHS = (0, 3)
+
+
+def worker(seconds: float) -> dict[str, float]:
+    """
+    Time the actions of the ``sb3_crar`` first on ``sys.path`` (called in the worker process).
+
+    :param seconds: how long to time
+    :return: the median milliseconds per action at each depth
+    """
+    import numpy as np
+    import torch as th
+
+    from sb3_crar import CRAR
+    from sb3_crar.planning import plan, resolve_branching
+
+    th.set_num_threads(1)
+    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", learning_starts=0, buffer_size=10, policy_kwargs=dict(latent_dim=3), seed=0)
+    policy = model.policy
+    policy.set_training_mode(False)
+    env = model.get_env()
+    assert env is not None
+    obs = th.as_tensor(env.reset())
+    branching = {d: resolve_branching(None, d, policy.n_actions) for d in DEPTHS}
+
+    def act(depth: int) -> th.Tensor:
+        x = policy.encode(obs)
+        return policy.q_values(x) if depth == 0 else plan(policy, x, branching[depth])[1]
+
+    samples: dict[int, list[float]] = {d: [] for d in DEPTHS}
+    with th.no_grad():
+        for _ in range(50):
+            for depth in DEPTHS:
+                act(depth)
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            for depth in DEPTHS:
+                for _ in range(20):
+                    start = time.perf_counter()
+                    act(depth)
+                    samples[depth].append(time.perf_counter() - start)
+    return {f"d{d}_ms": 1000 * float(np.median(samples[d])) for d in DEPTHS}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--baseline", required=True, help="a commit of this repository, e.g. 45a6b79")
+    parser.add_argument("--rounds", type=int, default=3, help="processes per tree, alternating")
+    parser.add_argument("--seconds", type=float, default=12.0, help="timing per process")
+    parser.add_argument("--output-dir", type=Path, default=ROOT / "benchmarks" / "results")
+    parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker is not None:
+        sys.path[:0] = [str(args.worker), str(ROOT / "envs")]
+        print(json.dumps(worker(args.seconds)))
+        return
+    trees = {"new": ROOT, "baseline": checkout_baseline(args.baseline)}
+    runs: dict[str, list[dict[str, float]]] = {name: [] for name in trees}
+    for _ in range(args.rounds):
+        for name, tree in trees.items():
+            command = [sys.executable, __file__, "--baseline", args.baseline, "--seconds", str(args.seconds)]
+            out = subprocess.run([*command, "--worker", str(tree)], capture_output=True, text=True, check=True).stdout
+            row = json.loads(out.strip().splitlines()[-1])
+            row["ratio"] = row["d3_ms"] / row["d0_ms"]
+            runs[name].append(row)
+            print(f"{name}: D0 {row['d0_ms']:.3f} ms, D3 {row['d3_ms']:.3f} ms, D3/D0 {row['ratio']:.2f}", flush=True)
+    summary = {name: {key: statistics.median(r[key] for r in rows) for key in rows[0]} for name, rows in runs.items()}
+    result: dict[str, Any] = {
+        "command": shlex.join(["python", "benchmarks/planning_baseline.py", *sys.argv[1:]]),
+        "baseline_commit": args.baseline,
+        "machine": machine_description(),
+        "runs": runs,
+        "median": summary,
+    }
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    (args.output_dir / "planning_baseline.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "# Planning D = 3 against D = 0 per action, this checkout and a baseline commit",
+        "",
+        f"- Command: `{result['command']}`",
+        f"- Machine: {result['machine']['cpu']}, load average at start {result['machine']['load_average_at_start']}",
+        "- Catcher, vector abstract state (3), one observation, encode + plan, 1 torch thread; median over "
+        f"{args.rounds} alternating processes per tree of each process's median",
+        "",
+        "| tree | D = 0 ms | D = 3 ms | D = 3 / D = 0 |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, row in summary.items():
+        label = "this checkout" if name == "new" else f"`{args.baseline}`"
+        lines.append(f"| {label} | {row['d0_ms']:.3f} | {row['d3_ms']:.3f} | {row['ratio']:.2f} |")
+    (args.output_dir / "planning_baseline.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
