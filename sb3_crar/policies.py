@@ -44,9 +44,11 @@ DEFAULT_NET_ARCH: dict[str, list[int]] = {
 
 class InferenceWeights:
     """
-    Tensors derived from some parameters for inference (e.g. transposed weights), rebuilt whenever one of the
-    parameters changes: an optimizer step, ``load_state_dict`` or a polyak update (each bumps the parameter's version
-    counter), or a move to another device (which swaps its storage).
+    Tensors derived from some parameters for inference (e.g. concatenated weights), rebuilt whenever one of the
+    parameters changes through an in-place operation on it (an optimizer step, ``load_state_dict``: each bumps the
+    parameter's version counter) or moves to another device (which swaps its storage). A write through ``.data``
+    (SB3's ``polyak_update`` does so) bumps nothing and is not seen: use it only for parameters that are not written
+    that way.
 
     :param parameters: the parameters the tensors derive from (the same objects live through all of the above)
     :param build: computes the derived tensors from the parameters' current values (called without gradient)
@@ -75,40 +77,37 @@ class MLP(nn.Sequential):
     less Python overhead per layer: these heads are small, and the planner calls them on a few nodes at a time.
 
     Without gradient (acting, planning, the targets of a step) on a batch of vectors, each layer is one ``th.addmm``
-    on weights kept transposed and contiguous (:class:`InferenceWeights`): about half the time of ``F.linear`` on
-    these small layers.
+    on the live parameters, read from a list made once (no module attribute lookups, no ``aten::linear`` wrapper).
+    Nothing derived from the weights is kept, so every write reaches it, including the ``.data`` copies of SB3's
+    ``polyak_update``, which bump no version counter.
     """
 
-    _inference: InferenceWeights | None = None
+    _inference: list[tuple[th.Tensor | None, th.Tensor, bool]] | None = None
 
-    def _inference_layers(self) -> list[tuple[th.Tensor, th.Tensor, bool]]:
-        """:return: ``(bias, transposed weight, tanh after it)`` per linear layer"""
-        layers = []
-        for module in self:
-            if isinstance(module, nn.Linear):
-                bias = module.bias if module.bias is not None else th.zeros(module.out_features, device=module.weight.device)
-                layers.append((bias.detach(), module.weight.detach().t().contiguous(), False))
-            else:  # a Tanh after a Linear (see _dense_tanh)
-                layers[-1] = (*layers[-1][:2], True)
-        return layers
-
-    def _dense_tanh(self) -> bool:
-        """:return: whether the layers are Linear, each followed by at most one Tanh (the inference path's case)"""
+    def _inference_layers(self) -> list[tuple[th.Tensor | None, th.Tensor, bool]] | None:
+        """:return: ``(bias, weight, tanh after it)`` per linear layer (the parameters themselves), or None when the
+        layers are not Linear, each followed by at most one Tanh"""
+        layers: list[tuple[th.Tensor | None, th.Tensor, bool]] = []
         previous: type[nn.Module] | None = None
         for module in self:
             kind = type(module)
-            if kind not in (nn.Linear, nn.Tanh) or (kind is nn.Tanh and previous is not nn.Linear):
-                return False
+            if kind is nn.Linear:
+                assert isinstance(module, nn.Linear)
+                layers.append((module.bias, module.weight, False))
+            elif kind is nn.Tanh and previous is nn.Linear:
+                layers[-1] = (*layers[-1][:2], True)
+            else:
+                return None
             previous = kind
-        return True
+        return layers
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         if x.dim() == 2 and not th.is_grad_enabled():
-            if self._inference is None and self._dense_tanh():
-                self._inference = InferenceWeights(list(self.parameters()), self._inference_layers)
-            if self._inference is not None:
-                for bias, weight_t, tanh in self._inference.get():
-                    x = th.addmm(bias, x, weight_t)
+            if self._inference is None:
+                self._inference = self._inference_layers() or []
+            if self._inference:
+                for bias, weight, tanh in self._inference:
+                    x = F.linear(x, weight) if bias is None else th.addmm(bias, x, weight.t())
                     if tanh:
                         x = th.tanh(x)
                 return x
@@ -429,7 +428,9 @@ class FusedModelStep:
     product whose one-hot part is a row lookup, ``W [x; e_a] + b = W_x x + (W_a^T + b)[a]``; the reward and discount
     networks (of equal depth) then run as one network with block-diagonal weights.
 
-    The fused weights are rebuilt whenever a parameter of the heads changes (:class:`InferenceWeights`).
+    The fused weights are rebuilt whenever a parameter of the heads changes (:class:`InferenceWeights`: optimizer
+    steps and ``load_state_dict`` bump the version counters; a write through ``.data`` would not be seen, and none
+    reaches these online heads: the polyak updates write the target networks).
 
     :param transition: τ's head
     :param reward: ρ's head

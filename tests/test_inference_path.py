@@ -34,6 +34,34 @@ def test_mlp_inference_path_matches_and_follows_updates():
         assert th.count_nonzero(mlp(x)) == 0
 
 
+def test_mlp_inference_path_sees_polyak_updates():
+    """SB3's polyak_update writes through .data (no version bump): the inference path must still see it."""
+    from stable_baselines3.common.utils import polyak_update
+
+    th.manual_seed(0)
+    online, target = create_mlp(5, [7], 2), create_mlp(5, [7], 2)
+    x = th.randn(4, 5)
+    with th.no_grad():
+        target(x)  # the first inference call
+        for tau in (1.0, 0.5):
+            polyak_update(online.parameters(), target.parameters(), tau)
+            with th.enable_grad():
+                expected = target(x).detach()
+            th.testing.assert_close(target(x), expected)
+        th.testing.assert_close(target(x), online(x))
+
+
+def test_crar_target_networks_follow_their_refresh():
+    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=300, learning_starts=50, target_update_interval=10, seed=0)
+    model.learn(150)
+    policy = model.policy
+    x = th.randn(6, policy.latent_dim)
+    with th.no_grad():
+        # tau = 1: right after a refresh the target Q network equals the online one (the last step refreshed it)
+        assert model._n_updates % 10 == 0
+        th.testing.assert_close(policy.q_values_target(x), policy.q_values(x))
+
+
 def test_fused_model_step_matches_the_heads_through_training_and_loading(tmp_path):
     model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(latent_dim=4), buffer_size=200, learning_starts=50, seed=0)
     policy = model.policy
