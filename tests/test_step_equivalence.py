@@ -151,7 +151,5 @@ def test_stop_gradient_next_keeps_e_next_out_of_the_graph():
             model.policy.optimizer.zero_grad()
             by_hand.backward()
             expected = th.cat([p.grad.flatten() for p in model.policy.encoder.parameters()])
-            # e(s') is computed without gradient, where the dense layers take their inference path (the same function,
-            # another rounding: up to ~5e-7 here)
-            th.testing.assert_close(grads[True], expected, rtol=1e-5, atol=2e-6)
+            th.testing.assert_close(grads[True], expected, rtol=1e-5, atol=1e-7)
     assert not th.allclose(grads[False], grads[True])
