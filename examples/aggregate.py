@@ -215,6 +215,24 @@ def interval_estimates(values: list[float], reps: int = 2000, seed: int = 0) -> 
     }
 
 
+def mean_band(curves: np.ndarray, reps: int = 2000, seed: int = 0) -> dict[str, list]:
+    """
+    The mean over seeds of a curve at every step, with its 95 % percentile-bootstrap interval: the seeds resampled
+    with replacement ``reps`` times, the same resample for every step (one task, so the stratified bootstrap of
+    rliable is this plain one; vectorized over the steps instead of one rliable call per step).
+
+    :param curves: one curve per seed, ``(seeds, steps)``
+    :param reps: bootstrap replications
+    :param seed: seed of the resampling
+    :return: ``{"mean": [...], "ci": [[low, high], ...]}``, one entry per step
+    """
+    n = curves.shape[0]
+    index = np.random.default_rng(seed).integers(0, n, size=(reps, n))
+    means = curves[index].mean(axis=1)  # (reps, steps)
+    low, high = np.percentile(means, [2.5, 97.5], axis=0)
+    return {"mean": curves.mean(axis=0).tolist(), "ci": np.stack([low, high], axis=1).tolist()}
+
+
 def probability_of_improvement(x: list[float], y: list[float], reps: int = 2000, seed: int = 0) -> tuple[float, list[float]]:
     """
     P(X > Y) for a seed of X against a seed of Y, with its 95 % CI (rliable's independent-samples bootstrap).

@@ -191,14 +191,14 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     """
     Statistics over the seeds present in ``<folder>/runs/``: per policy and measure, the mean and IQM with their
     95 % stratified-bootstrap intervals (rliable); novelty against random (probability of improvement, whether the
-    mean intervals separate); per step, the mean distinct top cells with its interval (:func:`mean_band`).
+    mean intervals separate); per step, the mean distinct top cells with its interval (``aggregate.mean_band``).
 
     :param folder: the experiment's folder
     :param reps: bootstrap replications
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``top_cells.png``)
     """
-    from aggregate import interval_estimates, load_runs, probability_of_improvement
+    from aggregate import interval_estimates, load_runs, mean_band, probability_of_improvement
 
     runs = [run for run in load_runs(folder) if run.get("experiment") == "exploration"]
     if not runs:
@@ -250,24 +250,6 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     (folder / "summary.md").write_text(summary_markdown(summary))
     plot_top_cells(summary, folder / "top_cells.png")
     return summary
-
-
-def mean_band(curves: np.ndarray, reps: int = 2000, seed: int = 0) -> dict[str, list]:
-    """
-    The mean over seeds of a curve at every step, with its 95 % percentile-bootstrap interval: the seeds resampled
-    with replacement ``reps`` times, the same resample for every step (one task, so the stratified bootstrap of
-    rliable is this plain one; vectorized over the steps instead of one rliable call per step).
-
-    :param curves: one curve per seed, ``(seeds, steps)``
-    :param reps: bootstrap replications
-    :param seed: seed of the resampling
-    :return: ``{"mean": [...], "ci": [[low, high], ...]}``, one entry per step
-    """
-    n = curves.shape[0]
-    index = np.random.default_rng(seed).integers(0, n, size=(reps, n))
-    means = curves[index].mean(axis=1)  # (reps, steps)
-    low, high = np.percentile(means, [2.5, 97.5], axis=0)
-    return {"mean": curves.mean(axis=0).tolist(), "ci": np.stack([low, high], axis=1).tolist()}
 
 
 def _interval(estimate: dict[str, Any], key: str = "mean") -> str:

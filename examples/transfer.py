@@ -17,7 +17,18 @@ The paper's transfer experiment (appendix "Illustration of transfer learning", F
 The score is, on the key maze, the mean episode return on a fixed seeded set of held-out test mazes (50-step
 episodes, 90 % planned and 10 % random actions as in the paper) and, on the catcher, the catch rate (fraction of
 episodes with a positive return) of the deterministic policy on a fixed seeded set of test episodes. Both arms
-play the same test episodes. Results in ``results/transfer[_quick]/``: ``results.json`` and ``scores.png``.
+play the same test episodes.
+
+One process per seed: each writes ``<output-dir>/runs/transfer_seed<k>.json`` when it ends (the full command line,
+the commit at launch, the machine, every score and the fit's errors) and its figure ``scores_seed<k>.png``.
+``--aggregate`` reads every seed present and writes ``summary.json``, ``summary.md`` and ``scores.png``: per arm,
+the mean and IQM over seeds with 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``) of
+the score just before the switch, right after it, at the end, and averaged over the whole arm, the arm "with"
+against "without", and both curves with their bands::
+
+    python examples/transfer.py --seed 0 --gradient-steps 10000 --after-steps 4000 --eval-freq 1000 \\
+        --eval-episodes 100 --threads 1 --output-dir results/transfer
+    python examples/transfer.py --aggregate results/transfer
 
 The paper's setting is the key maze (250 epochs of 2000 gradient steps before the switch, 250 after, on 2x10^5
 random transitions; days on 2 CPU cores); the defaults are that setting:
@@ -180,8 +191,171 @@ def distinct_observations(buffer: ReplayBuffer, n: int, rng: np.random.Generator
     return stored[rng.choice(np.sort(first), size=n, replace=False)].copy()
 
 
+#: The curves of a run: phase 1 on the original images, then the two arms on the negatives.
+CURVES = {
+    "phase1": ("phase 1, original images", "black"),
+    "without": ("without transfer", "C3"),
+    "with": ("with transfer (encoder fitted)", "C0"),
+}
+#: The measures of an arm, over seeds: its score right after the switch (for "with": after the fit), at the end, and
+#: averaged over every score of the arm (the area under its curve, per gradient step).
+MEASURES = {"after_switch": "right after the switch", "end": "at the end", "mean": "mean over the arm"}
+
+
+def rows_steps(rows: list[dict[str, float]]) -> list[int]:
+    """:return: the gradient steps of a curve's rows"""
+    return [int(row["gradient_steps"]) for row in rows]
+
+
+def run_summary(phase1: list[dict[str, float]], arms: dict[str, list[dict[str, float]]]) -> dict[str, float]:
+    """
+    The numbers of one run that the aggregation compares over seeds.
+
+    :param phase1: phase 1's scores
+    :param arms: each arm's scores, the first one right after the switch
+    :return: ``before_switch`` (phase 1's last score) and ``<arm>_<measure>`` for each measure of :data:`MEASURES`
+    """
+    summary = {"before_switch": float(phase1[-1]["score"])}
+    for name, rows in arms.items():
+        scores = [float(row["score"]) for row in rows]
+        summary.update({f"{name}_after_switch": scores[0], f"{name}_end": scores[-1], f"{name}_mean": float(np.mean(scores))})
+    return summary
+
+
+Curve = tuple[list[int], list[float], list[list[float]] | None]
+
+
+def plot_curves(curves: dict[str, Curve], env_id: str, switch: int, title: str, path: Path) -> Path:
+    """
+    Score against gradient steps: phase 1, then both arms from the switch on, each with its band when given.
+
+    :param curves: name (a key of :data:`CURVES`) -> (gradient steps, scores, ``[low, high]`` per step or None)
+    :param env_id: the environment (for the y label)
+    :param switch: the gradient step of the switch to negative images
+    :param title: the title
+    :param path: the PNG
+    :return: the path
+    """
+    fig = new_figure(figsize=(7, 4.5))
+    ax = fig.subplots()
+    for name, (steps, scores, band) in curves.items():
+        label, color = CURVES[name]
+        ax.plot(steps, scores, marker=".", label=label, color=color)
+        if band is not None:
+            ax.fill_between(steps, [b[0] for b in band], [b[1] for b in band], color=color, alpha=0.2)
+    ax.axvline(switch, color="grey", linestyle="--", label="switch to negative images")
+    ax.set_xlabel("gradient steps")
+    ax.set_ylabel("catch rate" if env_id == CATCHER_ID else "score (mean return, held-out mazes)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """
+    Statistics over the seeds present in ``<folder>/runs/`` (runs of one environment and one set of lengths): per
+    arm and measure, the mean and IQM with their 95 % stratified-bootstrap intervals (rliable); "with" against
+    "without" per measure (probability of improvement, whether the mean intervals separate); per evaluation, the
+    mean score of each curve with its interval (``aggregate.mean_band``).
+
+    :param folder: the experiment's folder
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstrap
+    :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``scores.png``)
+    """
+    from aggregate import interval_estimates, load_runs, mean_band, probability_of_improvement
+
+    runs = [run for run in load_runs(folder) if run.get("experiment") == "transfer"]
+    if not runs:
+        raise SystemExit(f"no transfer run files in {folder}/runs")
+    settings = {key: sorted({run[key] for run in runs}) for key in ("env", "transitions", "gradient_steps", "after_steps")}
+    if any(len(values) > 1 for values in settings.values()):
+        raise SystemExit(f"{folder}/runs mixes runs of different settings: {settings}")
+    summary: dict[str, Any] = {
+        **{key: values[0] for key, values in settings.items()},
+        "seeds": [int(run["seed"]) for run in runs],
+        "score": runs[0]["score"],
+        "runs": [{"file": run["file"], "argv": run["argv"], "commit": run["commit"]} for run in runs],
+        "before_switch": interval_estimates([run["summary"]["before_switch"] for run in runs], reps, seed),
+        "arms": {},
+        "comparisons": [],
+        "curves": {},
+    }
+    for arm in ("without", "with"):
+        values = {m: [run["summary"][f"{arm}_{m}"] for run in runs] for m in MEASURES}
+        summary["arms"][arm] = {m: interval_estimates(v, reps, seed) for m, v in values.items()}
+    for measure, title in MEASURES.items():
+        a, b = summary["arms"]["with"][measure], summary["arms"]["without"][measure]
+        prob, prob_ci = probability_of_improvement(a["values"], b["values"], reps, seed)
+        higher = "with" if a["mean_ci"][0] > b["mean_ci"][1] else "without" if b["mean_ci"][0] > a["mean_ci"][1] else None
+        verdict = (
+            "not testable (one seed)"
+            if len(runs) < 2
+            else (f"mean intervals separate ({higher} higher)" if higher else "mean intervals overlap")
+        )
+        summary["comparisons"].append(
+            {
+                "measure": measure,
+                "separate": higher is not None and len(runs) >= 2,
+                "higher": higher,
+                "probability_of_improvement": prob,
+                "probability_of_improvement_ci": prob_ci,
+                "sentence": (
+                    f"with vs without transfer ({title}, {len(runs)} seeds): mean {_interval(a)} vs {_interval(b)}: "
+                    f"{verdict}; P(with > without) = {prob:.2f} [{prob_ci[0]:.2f}, {prob_ci[1]:.2f}]"
+                ),
+            }
+        )
+    for name in CURVES:
+        rows = [run["phase1"] if name == "phase1" else run["arms"][name] for run in runs]
+        steps = rows_steps(rows[0])
+        if any(rows_steps(r) != steps for r in rows):
+            raise SystemExit(f"{folder}/runs: the runs scored the {name} curve at different gradient steps")
+        band = mean_band(np.array([[row["score"] for row in r] for r in rows]), reps, seed)
+        summary["curves"][name] = {"gradient_steps": steps, **band}
+    write_json(folder / "summary.json", summary)
+    (folder / "summary.md").write_text(summary_markdown(summary))
+    curves = {name: (c["gradient_steps"], c["mean"], c["ci"]) for name, c in summary["curves"].items()}
+    title = (
+        f"{summary['env']}: transfer to negative images, {len(runs)} seeds (mean, 95% CI), "
+        f"{summary['gradient_steps']} + {summary['after_steps']} gradient steps"
+    )
+    plot_curves(curves, summary["env"], summary["gradient_steps"], title, folder / "scores.png")
+    return summary
+
+
+def _interval(estimate: dict[str, Any], key: str = "mean") -> str:
+    low, high = estimate[f"{key}_ci"]
+    return f"{estimate[key]:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """
+    :param summary: from :func:`aggregate_runs`
+    :return: a Markdown table (mean and IQM with 95 % intervals per arm and measure) and the comparisons
+    """
+    before = summary["before_switch"]
+    lines = [
+        f"Transfer on {summary['env']}, seeds {summary['seeds']}, {summary['gradient_steps']} gradient steps on the "
+        f"original images then {summary['after_steps']} per arm on their negatives; score: {summary['score']}. Mean and "
+        "IQM over seeds with 95 % stratified-bootstrap intervals.",
+        "",
+        f"Just before the switch: mean {_interval(before)}, IQM {_interval(before, 'iqm')}.",
+        "",
+        "| arm | " + " | ".join(f"{title}: mean | IQM" for title in MEASURES.values()) + " |",
+        "|---|" + "---|---|" * len(MEASURES),
+    ]
+    for name, entry in summary["arms"].items():
+        cells = [f"{_interval(entry[m])} | {_interval(entry[m], 'iqm')}" for m in MEASURES]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--aggregate", type=Path, default=None, help="only aggregate the run files in this folder")
     parser.add_argument("--env", choices=[KEY_MAZE, CATCHER_ID], default=KEY_MAZE)
     parser.add_argument(
         "--transitions", type=int, default=TRANSFER.run["transitions"], help="random transitions in the replay buffer"
@@ -199,6 +373,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     add_common_arguments(parser, OUTPUT_DIR, threads=0, quick=f"the catcher: {QUICK}")
     args = parser.parse_args()
+    if args.aggregate is not None:
+        print(summary_markdown(aggregate_runs(args.aggregate)))
+        return
     apply_quick(args, QUICK, OUTPUT_DIR)
     if args.eval_episodes is None:
         args.eval_episodes = 20 if args.env == KEY_MAZE else 100
@@ -274,6 +451,8 @@ def main() -> None:
         else f"catch rate over {args.eval_episodes} deterministic test episodes"
     )
     results = {
+        "experiment": "transfer",
+        "kind": "transfer",
         "command": shlex.join(meta["argv"]),
         **meta,
         "env": args.env,
@@ -288,27 +467,18 @@ def main() -> None:
         "fit": {**fit, "epochs": args.fit_epochs},
         "phase1": phase1,
         "arms": arms,
+        "summary": run_summary(phase1, arms),
         "wall_seconds": {k: round(v, 1) for k, v in wall.items()},
     }
-    write_json(out / "results.json", results)
+    write_json(out / "runs" / f"transfer_seed{args.seed}.json", results)
 
-    fig = new_figure(figsize=(7, 4.5))
-    ax = fig.subplots()
-    curves = [("phase 1, original images", phase1, "black"), ("without transfer", arms["without"], "C3")]
-    curves.append(("with transfer (encoder fitted)", arms["with"], "C0"))
-    for label, rows, color in curves:
-        ax.plot([r["gradient_steps"] for r in rows], [r["score"] for r in rows], marker=".", label=label, color=color)
-    ax.axvline(args.gradient_steps, color="grey", linestyle="--", label="switch to negative images")
-    ax.set_xlabel("gradient steps")
-    ax.set_ylabel("catch rate" if args.env == CATCHER_ID else "score (mean return, held-out mazes)")
+    curves: dict[str, Curve] = {"phase1": (rows_steps(phase1), [row["score"] for row in phase1], None)}
+    curves.update({name: (rows_steps(rows), [row["score"] for row in rows], None) for name, rows in arms.items()})
     title = f"{args.env}: transfer to negative images ({args.transitions} random transitions, seed {args.seed})"
-    ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, out / "scores.png")
+    plot_curves(curves, args.env, args.gradient_steps, title, out / f"scores_seed{args.seed}.png")
     for name, rows in arms.items():
         print(f"{name}: right after the switch {rows[0]['score']:.3f}, at the end {rows[-1]['score']:.3f}")
-    print(f"total wall time {wall['total']:.0f} s; results in {out}")
+    print(f"total wall time {wall['total']:.0f} s; results in {out / 'runs'}")
 
 
 if __name__ == "__main__":
