@@ -18,11 +18,15 @@ Both are scored every ``--eval-freq`` environment steps (mean return of ``--eval
 on an environment seeded apart from training) and at the end over ``--final-episodes`` episodes. One result file
 per (algorithm, environment, seed), ``<output-dir>/runs/<env>/<algo>_seed<k>.json``:
 ``{"experiment", "kind", "seed", "env_id", "meta": {argv, commit, machine, ...}, "settings", "history": [...],
-"final": {"<algo>": mean return}}``, so that ``examples/aggregate.py`` gives the intervals over seeds per
-environment::
+"final": {"<algo>": mean return}}``. ``--aggregate`` reads every run file of one environment's folder and writes
+``summary.json``, ``summary.md`` and ``returns.png`` to ``--output-dir``: per algorithm, the final return's mean and
+IQM over seeds with 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``), CRAR against
+each DQN (probability of improvement, whether the intervals separate), the training time, and the return curves
+with their bands::
 
     python examples/minigrid_vs_dqn.py --env MiniGrid-Empty-8x8-v0 --seed 0 1 2          # crar and dqn, 3 seeds, 1e5 steps
-    python examples/aggregate.py results/minigrid/runs/MiniGrid-Empty-8x8-v0 --output-dir results/minigrid/Empty-8x8
+    python examples/minigrid_vs_dqn.py --aggregate results/minigrid/runs/MiniGrid-Empty-8x8-v0 \\
+        --output-dir results/minigrid/Empty-8x8
 
 Needs ``minigrid`` (``pip install "sb3-crar[minigrid]"``) and PyYAML (installed with the ``zoo`` and ``tests``
 extras). (Not named ``minigrid.py``: a script's folder comes first on ``sys.path``, so that name would hide the
@@ -267,6 +271,143 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     return result
 
 
+ALGO_LABELS = {"crar": "CRAR", "dqn": "DQN, CRAR's encoder", "dqn_sb3": "DQN, SB3's CnnPolicy"}
+
+
+def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """
+    Statistics over the seeds present in one environment's folder of run files: per algorithm, the final return's
+    mean and IQM with 95 % stratified-bootstrap intervals (rliable) and the training time; CRAR against each other
+    algorithm (probability of improvement, whether the mean intervals separate); per evaluation, the mean return with
+    its interval (``aggregate.mean_band``).
+
+    :param folder: ``<output-dir>/runs/<env>``
+    :param output_dir: where ``summary.json``, ``summary.md`` and ``returns.png`` go
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstrap
+    :return: the summary
+    """
+    from aggregate import interval_estimates, load_runs, mean_band, probability_of_improvement
+
+    runs = [run for run in load_runs(folder) if run.get("experiment") == "minigrid"]
+    if not runs:
+        raise SystemExit(f"no MiniGrid run files in {folder}")
+    settings = {key: sorted({str(run["settings"].get(key)) for run in runs}) for key in ("env_id", "n_timesteps", "eval_freq")}
+    if any(len(values) > 1 for values in settings.values()):
+        raise SystemExit(f"{folder} mixes runs of different settings: {settings}")
+    summary: dict[str, Any] = {
+        "env_id": runs[0]["env_id"],
+        "timesteps": int(float(runs[0]["settings"]["n_timesteps"])),
+        "final_episodes": runs[0]["settings"]["final_episodes"],
+        "runs": [{"file": run["file"], "argv": run["meta"]["argv"], "commit": run["meta"]["commit"]} for run in runs],
+        "algos": {},
+        "comparisons": [],
+    }
+    for algo in ALGOS:
+        mine = [run for run in runs if run["kind"] == algo]
+        if not mine:
+            continue
+        entry: dict[str, Any] = {
+            "seeds": [int(run["seed"]) for run in mine],
+            "final_return": interval_estimates([run["final"][algo] for run in mine], reps, seed),
+            "train_seconds": [run["speed"]["train_seconds"] for run in mine],
+        }
+        steps = [row["timesteps"] for row in mine[0]["history"]]
+        if steps and all([row["timesteps"] for row in run["history"]] == steps for run in mine):
+            curves = np.array([[row[algo] for row in run["history"]] for run in mine])
+            entry["curve"] = {"timesteps": steps, **mean_band(curves, reps, seed)}
+        summary["algos"][algo] = entry
+    crar = summary["algos"].get("crar")
+    for other in (algo for algo in summary["algos"] if algo != "crar"):
+        if crar is None:
+            break
+        a, b = crar["final_return"], summary["algos"][other]["final_return"]
+        prob, prob_ci = probability_of_improvement(a["values"], b["values"], reps, seed)
+        higher = "crar" if a["mean_ci"][0] > b["mean_ci"][1] else other if b["mean_ci"][0] > a["mean_ci"][1] else None
+        testable = a["n"] >= 2 and b["n"] >= 2
+        verdict = (
+            "not testable (one seed)"
+            if not testable
+            else (f"mean intervals separate ({higher} higher)" if higher else "mean intervals overlap")
+        )
+        time_ratio = float(np.mean(crar["train_seconds"]) / np.mean(summary["algos"][other]["train_seconds"]))
+        summary["comparisons"].append(
+            {
+                "baseline": other,
+                "separate": higher is not None and testable,
+                "higher": higher,
+                "probability_of_improvement": prob,
+                "probability_of_improvement_ci": prob_ci,
+                "train_time_ratio": time_ratio,
+                "sentence": (
+                    f"crar vs {other} (final return, {a['n']} / {b['n']} seeds): mean {_interval(a)} vs {_interval(b)}: "
+                    f"{verdict}; P(crar > {other}) = {prob:.2f} [{prob_ci[0]:.2f}, {prob_ci[1]:.2f}]; "
+                    f"training time crar / {other} {time_ratio:.2f}"
+                ),
+            }
+        )
+    output_dir.mkdir(parents=True, exist_ok=True)
+    write_json(output_dir / "summary.json", summary)
+    (output_dir / "summary.md").write_text(summary_markdown(summary))
+    plot_returns(summary, output_dir / "returns.png")
+    return summary
+
+
+def _interval(estimate: dict[str, Any], key: str = "mean") -> str:
+    low, high = estimate[f"{key}_ci"]
+    return f"{estimate[key]:.3f} [{low:.3f}, {high:.3f}]"
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """
+    :param summary: from :func:`aggregate_runs`
+    :return: a Markdown table (final return per algorithm, mean and IQM with 95 % intervals) and the comparisons
+    """
+    lines = [
+        f"{summary['env_id']}, {summary['timesteps']} environment steps: mean return of {summary['final_episodes']} "
+        "deterministic episodes after training, mean and IQM over seeds with 95 % stratified-bootstrap intervals.",
+        "",
+        "| algorithm | seeds | final return: mean | IQM | training time (s), mean |",
+        "|---|---|---|---|---|",
+    ]
+    for algo, entry in summary["algos"].items():
+        est = entry["final_return"]
+        lines.append(
+            f"| {algo} | {len(entry['seeds'])} ({', '.join(map(str, entry['seeds']))}) | {_interval(est)} | "
+            f"{_interval(est, 'iqm')} | {np.mean(entry['train_seconds']):.0f} |"
+        )
+    lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
+    return "\n".join(lines)
+
+
+def plot_returns(summary: dict[str, Any], path: Path) -> Path:
+    """
+    The evaluation return against environment steps: per algorithm, the mean over seeds with its 95 % band.
+
+    :param summary: from :func:`aggregate_runs`
+    :param path: the PNG
+    :return: the path
+    """
+    from sb3_crar.plotting import new_figure, save_figure
+
+    fig = new_figure(figsize=(7, 4.5))
+    ax = fig.subplots()
+    for algo, entry in summary["algos"].items():
+        if "curve" not in entry:
+            continue
+        curve = entry["curve"]
+        ci = np.array(curve["ci"])
+        label = f"{ALGO_LABELS.get(algo, algo)} ({len(entry['seeds'])} seeds)"
+        (line,) = ax.plot(curve["timesteps"], curve["mean"], marker=".", label=label)
+        ax.fill_between(curve["timesteps"], ci[:, 0], ci[:, 1], color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("mean return, deterministic episodes")
+    ax.set_title(f"{summary['env_id']} from pixels (mean over seeds, 95% CI)", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", nargs="+", default=[ENVS[0]], help=f"MiniGrid ids (default {ENVS[0]}; the zoo has {ENVS})")
@@ -279,9 +420,15 @@ def main() -> None:
     parser.add_argument("--eval-freq", type=int, default=10_000, help="environment steps between evaluations (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     parser.add_argument("--final-episodes", type=int, default=100, help="episodes of the final score")
+    parser.add_argument(
+        "--aggregate", type=Path, default=None, help="only aggregate the run files of this folder (one environment)"
+    )
     add_common_arguments(parser, "results/minigrid")
     args = parser.parse_args()
     args.output_dir = Path(args.output_dir)
+    if args.aggregate is not None:
+        print(summary_markdown(aggregate_runs(args.aggregate, args.output_dir)))
+        return
     set_threads(args.threads)
     for env_id in args.env:
         for seed in args.seed:

@@ -1,12 +1,10 @@
 """MiniGrid from pixels: the wrapper, the zoo entries, and examples/minigrid_vs_dqn.py at a tiny size (needs minigrid)."""
 
-import importlib.util
 import json
 import os
 import subprocess
 import sys
 from importlib import resources
-from pathlib import Path
 
 import crar_envs
 import gymnasium as gym
@@ -16,7 +14,6 @@ from torch import nn
 
 from sb3_crar import CRAR
 
-ROOT = Path(__file__).resolve().parents[1]
 ZOO_ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
 
 
@@ -103,12 +100,18 @@ def test_example_script_writes_one_file_per_algo_env_and_seed(tmp_path, run_exam
         assert result["history"][-1]["gradient_steps"] > 0
         assert result["settings"]["observation_shape"] == [3, 40, 40] and result["settings"]["gamma"] == 0.9
         assert result["settings"]["dqn_target_update_interval"] == 1000  # 250 gradient steps at train_freq 4
-    # examples/aggregate.py reads them: one interval per algorithm
+    # --aggregate reads them: one interval per algorithm, CRAR against DQN, the curves and the figure
     pytest.importorskip("rliable")
-    spec = importlib.util.spec_from_file_location("aggregate", ROOT / "examples" / "aggregate.py")
-    assert spec is not None and spec.loader is not None
-    aggregate = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(aggregate)
-    summary = aggregate.aggregate(folder, reps=20)
-    assert set(summary["policies"]) == {"crar", "dqn"}
-    assert summary["policies"]["crar"]["final_score"]["n"] == 1
+    second = dict(result, seed=1, final={"dqn": 0.5})  # a second DQN seed, its scores set by hand
+    second["history"] = [dict(row, dqn=0.5) for row in result["history"]]
+    (folder / "dqn_seed1.json").write_text(json.dumps(second))
+    completed = run_example("minigrid_vs_dqn.py", "--aggregate", str(folder), "--output-dir", str(tmp_path / "summary"))
+    summary = json.loads((tmp_path / "summary" / "summary.json").read_text())
+    assert set(summary["algos"]) == {"crar", "dqn"} and summary["env_id"] == "MiniGrid-Empty-5x5-v0"
+    assert summary["algos"]["crar"]["final_return"]["n"] == 1 and summary["algos"]["dqn"]["seeds"] == [0, 1]
+    dqn = summary["algos"]["dqn"]["final_return"]
+    assert dqn["values"] == [result["final"]["dqn"], 0.5] and dqn["mean_ci"][0] <= dqn["mean"] <= dqn["mean_ci"][1]
+    assert summary["algos"]["dqn"]["curve"]["timesteps"] == [100, 200]
+    (comparison,) = summary["comparisons"]
+    assert comparison["baseline"] == "dqn" and not comparison["separate"] and "not testable" in comparison["sentence"]
+    assert "| dqn | 2 (0, 1) |" in completed.stdout and (tmp_path / "summary" / "returns.png").stat().st_size > 0
