@@ -316,9 +316,61 @@ def claim_pairs(kinds: dict[str, str]) -> list[tuple[str, str]]:
     return [(candidate, baseline) for candidate in candidates for baseline in baselines]
 
 
-def _interval(estimate: dict[str, Any], key: str = "iqm", digits: int = 2) -> str:
+def interval_text(estimate: dict[str, Any], key: str = "iqm", digits: int = 2) -> str:
+    """
+    :param estimate: from :func:`interval_estimates`
+    :param key: ``"iqm"`` or ``"mean"``
+    :param digits: decimals
+    :return: ``"value [low, high]"``
+    """
     low, high = estimate[f"{key}_ci"]
     return f"{estimate[key]:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def compare_means(
+    name: str,
+    a: dict[str, Any],
+    baseline: str,
+    b: dict[str, Any],
+    title: str,
+    reps: int = 2000,
+    seed: int = 0,
+    digits: int = 2,
+) -> dict[str, Any]:
+    """
+    One policy against a baseline on one measure, by their mean over seeds: the probability of improvement and whether
+    the 95 % intervals of the means separate (never with a single seed on either side: its interval is a point).
+
+    :param name: the policy
+    :param a: its estimate (:func:`interval_estimates`)
+    :param baseline: the baseline
+    :param b: the baseline's estimate
+    :param title: the measure, in words
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstrap
+    :param digits: decimals in the sentence
+    :return: ``policy``, ``baseline``, ``separate``, ``higher`` (None unless separate), ``probability_of_improvement``
+        and its ``_ci``, and a plain-words ``sentence``
+    """
+    prob, prob_ci = probability_of_improvement(a["values"], b["values"], reps, seed)
+    higher = name if a["mean_ci"][0] > b["mean_ci"][1] else baseline if b["mean_ci"][0] > a["mean_ci"][1] else None
+    if min(a["n"], b["n"]) < 2:
+        higher, verdict = None, "not testable (one seed)"
+    else:
+        verdict = f"mean intervals separate ({higher} higher)" if higher else "mean intervals overlap"
+    return {
+        "policy": name,
+        "baseline": baseline,
+        "separate": higher is not None,
+        "higher": higher,
+        "probability_of_improvement": prob,
+        "probability_of_improvement_ci": prob_ci,
+        "sentence": (
+            f"{name} vs {baseline} ({title}, {a['n']} vs {b['n']} seeds): mean {interval_text(a, 'mean', digits)} vs "
+            f"{interval_text(b, 'mean', digits)}: {verdict}; P({name} > {baseline}) = {prob:.2f} "
+            f"[{prob_ci[0]:.2f}, {prob_ci[1]:.2f}]"
+        ),
+    }
 
 
 def compare(
@@ -355,7 +407,7 @@ def compare(
             digits = 3 if measure == "good_action_rate" else 2
             sentence = (
                 f"{policy} vs {baseline} ({MEASURE_TITLES[measure]}, {a['n']} vs {b['n']} seeds): "
-                f"IQM {_interval(a, digits=digits)} vs {_interval(b, digits=digits)}: {verdict}; "
+                f"IQM {interval_text(a, digits=digits)} vs {interval_text(b, digits=digits)}: {verdict}; "
                 f"P({policy} > {baseline}) = {p:.2f} [{p_ci[0]:.2f}, {p_ci[1]:.2f}]"
             )
             rows.append(
@@ -513,7 +565,7 @@ def markdown(result: dict[str, Any]) -> str:
             if measure not in row:
                 cells.append("-")
                 continue
-            cell = _interval(row[measure], digits=3 if measure == "good_action_rate" else 2)
+            cell = interval_text(row[measure], digits=3 if measure == "good_action_rate" else 2)
             if row[measure]["seeds"] != row["seeds"]:
                 cell += f" (n={row[measure]['n']})"
             cells.append(cell)

@@ -198,7 +198,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``top_cells.png``)
     """
-    from aggregate import interval_estimates, load_runs, mean_band, probability_of_improvement
+    from aggregate import compare_means, interval_estimates, load_runs, mean_band
 
     runs = [run for run in load_runs(folder) if run.get("experiment") == "exploration"]
     if not runs:
@@ -224,37 +224,11 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
             continue
         for measure, title in MEASURES.items():
             a, b = summary["policies"][name][measure], summary["policies"]["random"][measure]
-            prob, prob_ci = probability_of_improvement(a["values"], b["values"], reps, seed)
-            higher = name if a["mean_ci"][0] > b["mean_ci"][1] else "random" if b["mean_ci"][0] > a["mean_ci"][1] else None
-            verdict = (
-                "not testable (one seed)"
-                if len(runs) < 2
-                else (f"mean intervals separate ({higher} higher)" if higher else "mean intervals overlap")
-            )
-            summary["comparisons"].append(
-                {
-                    "policy": name,
-                    "baseline": "random",
-                    "measure": measure,
-                    "separate": higher is not None and len(runs) >= 2,
-                    "higher": higher,
-                    "probability_of_improvement": prob,
-                    "probability_of_improvement_ci": prob_ci,
-                    "sentence": (
-                        f"{name} vs random ({title}, {len(runs)} seeds): mean {_interval(a)} vs {_interval(b)}: "
-                        f"{verdict}; P({name} > random) = {prob:.2f} [{prob_ci[0]:.2f}, {prob_ci[1]:.2f}]"
-                    ),
-                }
-            )
+            summary["comparisons"].append({"measure": measure, **compare_means(name, a, "random", b, title, reps, seed)})
     write_json(folder / "summary.json", summary)
     (folder / "summary.md").write_text(summary_markdown(summary))
     plot_top_cells(summary, folder / "top_cells.png")
     return summary
-
-
-def _interval(estimate: dict[str, Any], key: str = "mean") -> str:
-    low, high = estimate[f"{key}_ci"]
-    return f"{estimate[key]:.2f} [{low:.2f}, {high:.2f}]"
 
 
 def summary_markdown(summary: dict[str, Any]) -> str:
@@ -262,6 +236,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     :param summary: from :func:`aggregate_runs`
     :return: a Markdown table (mean and IQM with 95 % intervals per policy and measure) and the comparisons
     """
+    from aggregate import interval_text
+
     lines = [
         f"Exploration, seeds {summary['seeds']}, {summary['gradient_steps']} gradient steps: mean and IQM over seeds "
         "with 95 % stratified-bootstrap intervals.",
@@ -270,7 +246,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         "|---|" + "---|---|" * len(MEASURES),
     ]
     for name, entry in summary["policies"].items():
-        cells = [f"{_interval(entry[m])} | {_interval(entry[m], 'iqm')}" for m in MEASURES]
+        cells = [f"{interval_text(entry[m], 'mean')} | {interval_text(entry[m])}" for m in MEASURES]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
     return "\n".join(lines)

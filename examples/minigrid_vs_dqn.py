@@ -287,7 +287,7 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
     :param seed: seed of the bootstrap
     :return: the summary
     """
-    from aggregate import interval_estimates, load_runs, mean_band, probability_of_improvement
+    from aggregate import compare_means, interval_estimates, load_runs, mean_band
 
     runs = [run for run in load_runs(folder) if run.get("experiment") == "minigrid"]
     if not runs:
@@ -318,34 +318,12 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
             entry["curve"] = {"timesteps": steps, **mean_band(curves, reps, seed)}
         summary["algos"][algo] = entry
     crar = summary["algos"].get("crar")
-    for other in (algo for algo in summary["algos"] if algo != "crar"):
-        if crar is None:
-            break
+    for other in (algo for algo in summary["algos"] if crar is not None and algo != "crar"):
         a, b = crar["final_return"], summary["algos"][other]["final_return"]
-        prob, prob_ci = probability_of_improvement(a["values"], b["values"], reps, seed)
-        higher = "crar" if a["mean_ci"][0] > b["mean_ci"][1] else other if b["mean_ci"][0] > a["mean_ci"][1] else None
-        testable = a["n"] >= 2 and b["n"] >= 2
-        verdict = (
-            "not testable (one seed)"
-            if not testable
-            else (f"mean intervals separate ({higher} higher)" if higher else "mean intervals overlap")
-        )
-        time_ratio = float(np.mean(crar["train_seconds"]) / np.mean(summary["algos"][other]["train_seconds"]))
-        summary["comparisons"].append(
-            {
-                "baseline": other,
-                "separate": higher is not None and testable,
-                "higher": higher,
-                "probability_of_improvement": prob,
-                "probability_of_improvement_ci": prob_ci,
-                "train_time_ratio": time_ratio,
-                "sentence": (
-                    f"crar vs {other} (final return, {a['n']} / {b['n']} seeds): mean {_interval(a)} vs {_interval(b)}: "
-                    f"{verdict}; P(crar > {other}) = {prob:.2f} [{prob_ci[0]:.2f}, {prob_ci[1]:.2f}]; "
-                    f"training time crar / {other} {time_ratio:.2f}"
-                ),
-            }
-        )
+        row = compare_means("crar", a, other, b, "final return", reps, seed, digits=3)
+        row["train_time_ratio"] = float(np.mean(crar["train_seconds"]) / np.mean(summary["algos"][other]["train_seconds"]))
+        row["sentence"] += f"; training time crar / {other} {row['train_time_ratio']:.2f}"
+        summary["comparisons"].append(row)
     output_dir.mkdir(parents=True, exist_ok=True)
     write_json(output_dir / "summary.json", summary)
     (output_dir / "summary.md").write_text(summary_markdown(summary))
@@ -353,16 +331,13 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
     return summary
 
 
-def _interval(estimate: dict[str, Any], key: str = "mean") -> str:
-    low, high = estimate[f"{key}_ci"]
-    return f"{estimate[key]:.3f} [{low:.3f}, {high:.3f}]"
-
-
 def summary_markdown(summary: dict[str, Any]) -> str:
     """
     :param summary: from :func:`aggregate_runs`
     :return: a Markdown table (final return per algorithm, mean and IQM with 95 % intervals) and the comparisons
     """
+    from aggregate import interval_text
+
     lines = [
         f"{summary['env_id']}, {summary['timesteps']} environment steps: mean return of {summary['final_episodes']} "
         "deterministic episodes after training, mean and IQM over seeds with 95 % stratified-bootstrap intervals.",
@@ -373,8 +348,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     for algo, entry in summary["algos"].items():
         est = entry["final_return"]
         lines.append(
-            f"| {algo} | {len(entry['seeds'])} ({', '.join(map(str, entry['seeds']))}) | {_interval(est)} | "
-            f"{_interval(est, 'iqm')} | {np.mean(entry['train_seconds']):.0f} |"
+            f"| {algo} | {len(entry['seeds'])} ({', '.join(map(str, entry['seeds']))}) | {interval_text(est, 'mean', 3)} | "
+            f"{interval_text(est, 'iqm', 3)} | {np.mean(entry['train_seconds']):.0f} |"
         )
     lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
     return "\n".join(lines)

@@ -264,7 +264,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``scores.png``)
     """
-    from aggregate import interval_estimates, load_runs, mean_band, probability_of_improvement
+    from aggregate import compare_means, interval_estimates, load_runs, mean_band
 
     runs = [run for run in load_runs(folder) if run.get("experiment") == "transfer"]
     if not runs:
@@ -287,26 +287,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
         summary["arms"][arm] = {m: interval_estimates(v, reps, seed) for m, v in values.items()}
     for measure, title in MEASURES.items():
         a, b = summary["arms"]["with"][measure], summary["arms"]["without"][measure]
-        prob, prob_ci = probability_of_improvement(a["values"], b["values"], reps, seed)
-        higher = "with" if a["mean_ci"][0] > b["mean_ci"][1] else "without" if b["mean_ci"][0] > a["mean_ci"][1] else None
-        verdict = (
-            "not testable (one seed)"
-            if len(runs) < 2
-            else (f"mean intervals separate ({higher} higher)" if higher else "mean intervals overlap")
-        )
-        summary["comparisons"].append(
-            {
-                "measure": measure,
-                "separate": higher is not None and len(runs) >= 2,
-                "higher": higher,
-                "probability_of_improvement": prob,
-                "probability_of_improvement_ci": prob_ci,
-                "sentence": (
-                    f"with vs without transfer ({title}, {len(runs)} seeds): mean {_interval(a)} vs {_interval(b)}: "
-                    f"{verdict}; P(with > without) = {prob:.2f} [{prob_ci[0]:.2f}, {prob_ci[1]:.2f}]"
-                ),
-            }
-        )
+        summary["comparisons"].append({"measure": measure, **compare_means("with", a, "without", b, title, reps, seed)})
     for name in CURVES:
         rows = [run["phase1"] if name == "phase1" else run["arms"][name] for run in runs]
         steps = rows_steps(rows[0])
@@ -325,29 +306,26 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     return summary
 
 
-def _interval(estimate: dict[str, Any], key: str = "mean") -> str:
-    low, high = estimate[f"{key}_ci"]
-    return f"{estimate[key]:.2f} [{low:.2f}, {high:.2f}]"
-
-
 def summary_markdown(summary: dict[str, Any]) -> str:
     """
     :param summary: from :func:`aggregate_runs`
     :return: a Markdown table (mean and IQM with 95 % intervals per arm and measure) and the comparisons
     """
+    from aggregate import interval_text
+
     before = summary["before_switch"]
     lines = [
         f"Transfer on {summary['env']}, seeds {summary['seeds']}, {summary['gradient_steps']} gradient steps on the "
         f"original images then {summary['after_steps']} per arm on their negatives; score: {summary['score']}. Mean and "
         "IQM over seeds with 95 % stratified-bootstrap intervals.",
         "",
-        f"Just before the switch: mean {_interval(before)}, IQM {_interval(before, 'iqm')}.",
+        f"Just before the switch: mean {interval_text(before, 'mean')}, IQM {interval_text(before)}.",
         "",
         "| arm | " + " | ".join(f"{title}: mean | IQM" for title in MEASURES.values()) + " |",
         "|---|" + "---|---|" * len(MEASURES),
     ]
     for name, entry in summary["arms"].items():
-        cells = [f"{_interval(entry[m])} | {_interval(entry[m], 'iqm')}" for m in MEASURES]
+        cells = [f"{interval_text(entry[m], 'mean')} | {interval_text(entry[m])}" for m in MEASURES]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
     return "\n".join(lines)
