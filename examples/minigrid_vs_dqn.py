@@ -18,7 +18,8 @@ Both are scored every ``--eval-freq`` environment steps (mean return of ``--eval
 on an environment seeded apart from training) and at the end over ``--final-episodes`` episodes. One result file
 per (algorithm, environment, seed), ``<output-dir>/runs/<env>/<algo>_seed<k>.json``:
 ``{"experiment", "kind", "seed", "env_id", "meta": {argv, commit, machine, ...}, "settings", "history": [...],
-"final": {"<algo>": mean return}}``. ``--aggregate`` reads every run file of one environment's folder and writes
+"final": {"<algo>": mean return}, "training": {"episodes", "episodes_reaching_goal"}}`` (the training episodes,
+epsilon-greedy: whether exploration ever found the goal). ``--aggregate`` reads every run file of one environment's folder and writes
 ``summary.json``, ``summary.md`` and ``returns.png`` to ``--output-dir``: per algorithm, the final return's mean and
 IQM over seeds with 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``), CRAR against
 each DQN (probability of improvement, whether the intervals separate), the training time, and the return curves
@@ -244,6 +245,9 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     start = time.perf_counter()
     model.learn(timesteps, callback=ReturnCallback(algo, eval_env, args.eval_freq, args.eval_episodes, history))
     train_seconds = time.perf_counter() - start
+    # the training episodes (epsilon-greedy), from the Monitor: did exploration ever reach the goal?
+    episode_returns = np.asarray(env.env_method("get_episode_rewards")[0], dtype=float)
+    training = {"episodes": int(len(episode_returns)), "episodes_reaching_goal": int(np.sum(episode_returns > 0))}
     final = {algo: mean_return(model, eval_env, args.final_episodes)}
     meta["wall_seconds"] = round(time.perf_counter() - start, 1)
     result = {
@@ -264,10 +268,15 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         },
         "history": history,
         "final": final,
+        "training": training,
         "speed": {"train_seconds": round(train_seconds, 1), "steps_per_second": round(timesteps / train_seconds, 2)},
     }
     write_json(args.output_dir / "runs" / env_id / f"{algo}_seed{seed}.json", result)
-    print(f"{algo} {env_id} seed {seed}: final mean return {final[algo]:.3f} ({train_seconds:.0f} s)", flush=True)
+    print(
+        f"{algo} {env_id} seed {seed}: final mean return {final[algo]:.3f} ({train_seconds:.0f} s; "
+        f"{training['episodes_reaching_goal']} of {training['episodes']} training episodes reached the goal)",
+        flush=True,
+    )
     return result
 
 
