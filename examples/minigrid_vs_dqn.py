@@ -19,11 +19,11 @@ on an environment seeded apart from training) and at the end over ``--final-epis
 per (algorithm, environment, seed), ``<output-dir>/runs/<env>/<algo>_seed<k>.json``:
 ``{"experiment", "kind", "seed", "env_id", "meta": {argv, commit, machine, ...}, "settings", "history": [...],
 "final": {"<algo>": mean return}, "training": {"episodes", "episodes_reaching_goal"}}`` (the training episodes,
-epsilon-greedy: whether exploration ever found the goal). ``--aggregate`` reads every run file of one environment's folder and writes
-``summary.json``, ``summary.md`` and ``returns.png`` to ``--output-dir``: per algorithm, the final return's mean and
-IQM over seeds with 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``), CRAR against
-each DQN (probability of improvement, whether the intervals separate), the training time, and the return curves
-with their bands::
+epsilon-greedy: whether exploration ever found the goal). ``--aggregate`` reads every run file of one environment's
+folder and writes ``summary.json``, ``summary.md`` and ``returns.png`` to ``--output-dir``: per algorithm, the final
+return's mean and IQM over seeds with 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``),
+CRAR against each DQN (probability of improvement, whether the intervals separate), the training time, and the
+return curves with their bands::
 
     python examples/minigrid_vs_dqn.py --env MiniGrid-Empty-8x8-v0 --seed 0 1 2          # crar and dqn, 3 seeds, 1e5 steps
     python examples/minigrid_vs_dqn.py --aggregate results/minigrid/runs/MiniGrid-Empty-8x8-v0 \\

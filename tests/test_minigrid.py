@@ -98,6 +98,7 @@ def test_example_script_writes_one_file_per_algo_env_and_seed(tmp_path, run_exam
         assert set(result["final"]) == {algo} and 0.0 <= result["final"][algo] <= 1.0
         assert [row["timesteps"] for row in result["history"]] == [100, 200]
         assert result["history"][-1]["gradient_steps"] > 0
+        assert 0 <= result["training"]["episodes_reaching_goal"] <= result["training"]["episodes"]
         assert result["settings"]["observation_shape"] == [3, 40, 40] and result["settings"]["gamma"] == 0.9
         assert result["settings"]["dqn_target_update_interval"] == 1000  # 250 gradient steps at train_freq 4
     # --aggregate reads them: one interval per algorithm, CRAR against DQN, the curves and the figure
