@@ -299,7 +299,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     (folder / "summary.md").write_text(summary_markdown(summary))
     curves = {name: (c["gradient_steps"], c["mean"], c["ci"]) for name, c in summary["curves"].items()}
     title = (
-        f"{summary['env']}: transfer to negative images, {len(runs)} seeds (mean, 95% CI), "
+        f"{summary['env']}: transfer to negative images\n{len(runs)} seed(s), mean and 95% CI; "
         f"{summary['gradient_steps']} + {summary['after_steps']} gradient steps"
     )
     plot_curves(curves, summary["env"], summary["gradient_steps"], title, folder / "scores.png")
