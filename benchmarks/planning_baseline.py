@@ -1,9 +1,9 @@
 """
-Planning cost against a baseline commit: the ratio of one action's latency at D = 3 to D = 0 (encode + plan, one
-observation, the catcher's vector abstract state, 1 torch thread), for this checkout and for a commit's
-``sb3_crar`` (from ``git archive``, as in ``step.py``), each in a fresh process per round, the two trees alternating
-round by round, so that a change of the machine's load reaches both. Within a process the depths are interleaved in
-blocks of 20 calls. Writes ``benchmarks/results/planning_baseline.{json,md}``::
+Planning cost against a baseline commit: the ratio of one action's latency at D = 3 to D = 0 (encode + plan, and
+``model.predict``; one observation, the catcher's vector abstract state, 1 torch thread), for this checkout and for
+a commit's ``sb3_crar`` (from ``git archive``, as in ``step.py``), each in a fresh process per round, the two trees
+alternating round by round, so that a change of the machine's load reaches both. Within a process the depths are
+interleaved in blocks of 20 calls. Writes ``benchmarks/results/planning_baseline.{json,md}``::
 
     python benchmarks/planning_baseline.py --baseline 45a6b79
 """
@@ -26,10 +26,12 @@ DEPTHS = (0, 3)
 
 def worker(seconds: float) -> dict[str, float]:
     """
-    Time the actions of the ``sb3_crar`` first on ``sys.path`` (called in the worker process).
+    Time the actions of the ``sb3_crar`` first on ``sys.path`` (called in the worker process): encode + plan under
+    ``no_grad`` (the planner itself), and ``model.predict`` (what a user calls: SB3's preprocessing, the policy's
+    ``_predict``, the conversion back to NumPy).
 
     :param seconds: how long to time
-    :return: the median milliseconds per action at each depth
+    :return: the median milliseconds per action of each, at each depth (``d<D>_ms``, ``predict_d<D>_ms``)
     """
     import numpy as np
     import torch as th
@@ -43,26 +45,33 @@ def worker(seconds: float) -> dict[str, float]:
     policy.set_training_mode(False)
     env = model.get_env()
     assert env is not None
-    obs = th.as_tensor(env.reset())
+    obs_np = env.reset()
+    assert isinstance(obs_np, np.ndarray)
+    obs = th.as_tensor(obs_np)
     branching = {d: resolve_branching(None, d, policy.n_actions) for d in DEPTHS}
 
-    def act(depth: int) -> th.Tensor:
-        x = policy.encode(obs)
-        return policy.q_values(x) if depth == 0 else plan(policy, x, branching[depth])[1]
+    def act(depth: int) -> Any:
+        with th.no_grad():
+            x = policy.encode(obs)
+            return policy.q_values(x) if depth == 0 else plan(policy, x, branching[depth])[1]
 
-    samples: dict[int, list[float]] = {d: [] for d in DEPTHS}
-    with th.no_grad():
-        for _ in range(50):
-            for depth in DEPTHS:
-                act(depth)
-        end = time.perf_counter() + seconds
-        while time.perf_counter() < end:
-            for depth in DEPTHS:
-                for _ in range(20):
-                    start = time.perf_counter()
-                    act(depth)
-                    samples[depth].append(time.perf_counter() - start)
-    return {f"d{d}_ms": 1000 * float(np.median(samples[d])) for d in DEPTHS}
+    def predict(depth: int) -> Any:
+        model.planning_depth = depth
+        return model.predict(obs_np, deterministic=True)
+
+    calls = {f"d{d}_ms": (act, d) for d in DEPTHS} | {f"predict_d{d}_ms": (predict, d) for d in DEPTHS}
+    samples: dict[str, list[float]] = {key: [] for key in calls}
+    for _ in range(50):
+        for fn, depth in calls.values():
+            fn(depth)
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        for key, (fn, depth) in calls.items():
+            for _ in range(20):
+                start = time.perf_counter()
+                fn(depth)
+                samples[key].append(time.perf_counter() - start)
+    return {key: 1000 * float(np.median(values)) for key, values in samples.items()}
 
 
 def main() -> None:
@@ -85,8 +94,13 @@ def main() -> None:
             out = subprocess.run([*command, "--worker", str(tree)], capture_output=True, text=True, check=True).stdout
             row = json.loads(out.strip().splitlines()[-1])
             row["ratio"] = row["d3_ms"] / row["d0_ms"]
+            row["predict_ratio"] = row["predict_d3_ms"] / row["predict_d0_ms"]
             runs[name].append(row)
-            print(f"{name}: D0 {row['d0_ms']:.3f} ms, D3 {row['d3_ms']:.3f} ms, D3/D0 {row['ratio']:.2f}", flush=True)
+            print(
+                f"{name}: encode + plan D0 {row['d0_ms']:.3f} ms, D3 {row['d3_ms']:.3f} ms ({row['ratio']:.2f}); predict "
+                f"D0 {row['predict_d0_ms']:.3f} ms, D3 {row['predict_d3_ms']:.3f} ms ({row['predict_ratio']:.2f})",
+                flush=True,
+            )
     summary = {name: {key: statistics.median(r[key] for r in rows) for key in rows[0]} for name, rows in runs.items()}
     result: dict[str, Any] = {
         "command": shlex.join(["python", "benchmarks/planning_baseline.py", *sys.argv[1:]]),
@@ -102,15 +116,19 @@ def main() -> None:
         "",
         f"- Command: `{result['command']}`",
         f"- Machine: {result['machine']['cpu']}, load average at start {result['machine']['load_average_at_start']}",
-        "- Catcher, vector abstract state (3), one observation, encode + plan, 1 torch thread; median over "
+        "- Catcher, vector abstract state (3), one observation, 1 torch thread; median over "
         f"{args.rounds} alternating processes per tree of each process's median",
+        "- encode + plan: the planner under `no_grad`; predict: `model.predict(obs, deterministic=True)`, the user's call",
         "",
-        "| tree | D = 0 ms | D = 3 ms | D = 3 / D = 0 |",
-        "|---|---:|---:|---:|",
+        "| tree | encode + plan D = 0 ms | D = 3 ms | D = 3 / D = 0 | predict D = 0 ms | D = 3 ms | D = 3 / D = 0 |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name, row in summary.items():
         label = "this checkout" if name == "new" else f"`{args.baseline}`"
-        lines.append(f"| {label} | {row['d0_ms']:.3f} | {row['d3_ms']:.3f} | {row['ratio']:.2f} |")
+        lines.append(
+            f"| {label} | {row['d0_ms']:.3f} | {row['d3_ms']:.3f} | {row['ratio']:.2f} | "
+            f"{row['predict_d0_ms']:.3f} | {row['predict_d3_ms']:.3f} | {row['predict_ratio']:.2f} |"
+        )
     (args.output_dir / "planning_baseline.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

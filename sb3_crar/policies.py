@@ -967,13 +967,24 @@ class CRARPolicy(BasePolicy):
         return self._predict(obs, deterministic=deterministic)
 
     def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        """Act by argmax of Q_plan^D in the abstract space (greedy in Q when D = 0)."""
-        x = self.encode(obs)
-        if self.planning_depth == 0:
-            return self.q_values(x).argmax(dim=1)
-        # the tree's size is checked before it is expanded (max_planning_nodes may have changed since the setters)
-        branching = check_planning_tree(self.planning_branching, self.planning_depth, self.n_actions, self.max_planning_nodes)
-        actions, _ = plan(self, x, branching)
+        """
+        Act by argmax of Q_plan^D in the abstract space (greedy in Q when D = 0).
+
+        Runs under ``torch.inference_mode`` (inside SB3's ``no_grad``): the actions are never differentiated, and
+        inference mode skips autograd's per-operation bookkeeping, which a planning tree of many small calls pays
+        at every level.
+        """
+        # the tree's size is checked before anything runs (max_planning_nodes may have changed since the setters)
+        branching = (
+            check_planning_tree(self.planning_branching, self.planning_depth, self.n_actions, self.max_planning_nodes)
+            if self.planning_depth > 0
+            else []
+        )
+        with th.inference_mode():
+            x = self.encode(obs)
+            if not branching:
+                return self.q_values(x).argmax(dim=1)
+            actions, _ = plan(self, x, branching)
         return actions
 
     def set_training_mode(self, mode: bool) -> None:

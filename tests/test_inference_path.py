@@ -117,3 +117,33 @@ def test_planning_is_deterministic_and_matches_the_modules(depth):
         first = plan(policy, x, branching)[1]
         th.testing.assert_close(plan(policy, x, branching)[1], first, rtol=0, atol=0)
         th.testing.assert_close(first, reference_plan(policy, x, branching)[1], rtol=1e-5, atol=1e-5)
+
+
+def test_predict_in_inference_mode_interleaves_with_training_and_plain_planning():
+    """predict() runs under inference_mode: the fused step's cache it builds there stays usable outside it (plain
+    no_grad planning), and is rebuilt after the optimizer changes the heads."""
+    from sb3_crar._reference import reference_plan
+    from sb3_crar.planning import plan, resolve_branching
+
+    model = CRAR(
+        "MlpPolicy",
+        "CartPole-v1",
+        policy_kwargs=dict(latent_dim=4),
+        buffer_size=200,
+        learning_starts=50,
+        planning_depth=2,
+        seed=0,
+    )
+    policy = model.policy
+    env = model.get_env()
+    assert env is not None
+    obs = env.reset()
+    branching = resolve_branching(None, 2, policy.n_actions)
+    for _ in range(3):
+        actions, _ = model.predict(obs, deterministic=True)
+        with th.no_grad():
+            x = policy.encode(th.as_tensor(obs))
+            planned_actions, q_plan = plan(policy, x, branching)  # outside inference mode, on the cache predict built
+            th.testing.assert_close(q_plan, reference_plan(policy, x, branching)[1], rtol=1e-5, atol=1e-5)
+        assert actions.tolist() == planned_actions.tolist()
+        model.learn(60, reset_num_timesteps=False)  # optimizer steps change the heads in place
