@@ -82,6 +82,21 @@ def load_runs(folder: str | Path) -> list[dict[str, Any]]:
     return sorted(runs, key=lambda run: (str(run["kind"]), int(run["seed"])))
 
 
+def experiment_runs(folder: str | Path, experiment: str) -> list[dict[str, Any]]:
+    """
+    The run files of one experiment in a folder (:func:`load_runs`, keeping those whose ``experiment`` matches).
+
+    :param folder: the experiment's folder (holding ``runs/``) or the ``runs/`` folder itself
+    :param experiment: the ``experiment`` field of the run files to keep
+    :return: the runs, sorted by kind then seed
+    :raises SystemExit: when there is none
+    """
+    runs = [run for run in load_runs(folder) if run.get("experiment") == experiment]
+    if not runs:
+        raise SystemExit(f"no {experiment} run files in {folder}")
+    return runs
+
+
 def policy_kinds(runs: list[dict[str, Any]]) -> dict[str, str]:
     """
     The policies of the runs (the keys of ``final``, in order of first appearance) and the run kind of each.

@@ -198,11 +198,9 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``top_cells.png``)
     """
-    from aggregate import compare_means, interval_estimates, load_runs, mean_band
+    from aggregate import compare_means, experiment_runs, interval_estimates, mean_band
 
-    runs = [run for run in load_runs(folder) if run.get("experiment") == "exploration"]
-    if not runs:
-        raise SystemExit(f"no exploration run files in {folder}/runs")
+    runs = experiment_runs(folder, "exploration")
     seeds = [int(run["seed"]) for run in runs]
     policies = [name for name in POLICIES if all(name in run["policies"] for run in runs)]
     summary: dict[str, Any] = {

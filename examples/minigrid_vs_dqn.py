@@ -296,11 +296,9 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
     :param seed: seed of the bootstrap
     :return: the summary
     """
-    from aggregate import compare_means, interval_estimates, load_runs, mean_band
+    from aggregate import compare_means, experiment_runs, interval_estimates, mean_band
 
-    runs = [run for run in load_runs(folder) if run.get("experiment") == "minigrid"]
-    if not runs:
-        raise SystemExit(f"no MiniGrid run files in {folder}")
+    runs = experiment_runs(folder, "minigrid")
     settings = {key: sorted({str(run["settings"].get(key)) for run in runs}) for key in ("env_id", "n_timesteps", "eval_freq")}
     if any(len(values) > 1 for values in settings.values()):
         raise SystemExit(f"{folder} mixes runs of different settings: {settings}")

@@ -264,11 +264,9 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``scores.png``)
     """
-    from aggregate import compare_means, interval_estimates, load_runs, mean_band
+    from aggregate import compare_means, experiment_runs, interval_estimates, mean_band
 
-    runs = [run for run in load_runs(folder) if run.get("experiment") == "transfer"]
-    if not runs:
-        raise SystemExit(f"no transfer run files in {folder}/runs")
+    runs = experiment_runs(folder, "transfer")
     settings = {key: sorted({run[key] for run in runs}) for key in ("env", "transitions", "gradient_steps", "after_steps")}
     if any(len(values) > 1 for values in settings.values()):
         raise SystemExit(f"{folder}/runs mixes runs of different settings: {settings}")
