@@ -342,6 +342,27 @@ def interval_text(estimate: dict[str, Any], key: str = "iqm", digits: int = 2) -
     return f"{estimate[key]:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
+def measures_table(rows: dict[str, dict[str, Any]], measures: dict[str, str], label: str, digits: int = 2) -> list[str]:
+    """
+    A Markdown table of interval estimates: one row per entry, a mean and an IQM column (with their 95 % intervals) per
+    measure.
+
+    :param rows: row name -> measure key -> estimate (from :func:`interval_estimates`)
+    :param measures: measure key -> column title, in column order
+    :param label: the title of the first column
+    :param digits: decimals
+    :return: the table's lines
+    """
+    lines = [
+        f"| {label} | " + " | ".join(f"{title}: mean | IQM" for title in measures.values()) + " |",
+        "|---|" + "---|---|" * len(measures),
+    ]
+    for name, entry in rows.items():
+        cells = [f"{interval_text(entry[m], 'mean', digits)} | {interval_text(entry[m], digits=digits)}" for m in measures]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def compare_means(
     name: str,
     a: dict[str, Any],

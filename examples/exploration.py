@@ -234,18 +234,14 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     :param summary: from :func:`aggregate_runs`
     :return: a Markdown table (mean and IQM with 95 % intervals per policy and measure) and the comparisons
     """
-    from aggregate import interval_text
+    from aggregate import measures_table
 
     lines = [
         f"Exploration, seeds {summary['seeds']}, {summary['gradient_steps']} gradient steps: mean and IQM over seeds "
         "with 95 % stratified-bootstrap intervals.",
         "",
-        "| policy | " + " | ".join(f"{title}: mean | IQM" for title in MEASURES.values()) + " |",
-        "|---|" + "---|---|" * len(MEASURES),
+        *measures_table(summary["policies"], MEASURES, "policy"),
     ]
-    for name, entry in summary["policies"].items():
-        cells = [f"{interval_text(entry[m], 'mean')} | {interval_text(entry[m])}" for m in MEASURES]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
     return "\n".join(lines)
 

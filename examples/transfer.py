@@ -309,7 +309,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     :param summary: from :func:`aggregate_runs`
     :return: a Markdown table (mean and IQM with 95 % intervals per arm and measure) and the comparisons
     """
-    from aggregate import interval_text
+    from aggregate import interval_text, measures_table
 
     before = summary["before_switch"]
     lines = [
@@ -319,12 +319,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         "",
         f"Just before the switch: mean {interval_text(before, 'mean')}, IQM {interval_text(before)}.",
         "",
-        "| arm | " + " | ".join(f"{title}: mean | IQM" for title in MEASURES.values()) + " |",
-        "|---|" + "---|---|" * len(MEASURES),
+        *measures_table(summary["arms"], MEASURES, "arm"),
     ]
-    for name, entry in summary["arms"].items():
-        cells = [f"{interval_text(entry[m], 'mean')} | {interval_text(entry[m])}" for m in MEASURES]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
     return "\n".join(lines)
 
