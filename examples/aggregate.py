@@ -558,6 +558,7 @@ def aggregate(folder: str | Path, reps: int = 2000, seed: int = 0, window: int =
         "comparisons": compare(summary, values, claim_pairs(kinds), reps, seed),
         "curves": curves(runs, kinds, reps, seed, window),
         "random_good_rate": float(np.mean(random_rates)) if random_rates else None,
+        "random_walk": random_walk_estimates(folder, reps, seed),
         "runs": [
             {
                 "file": run["file"],
@@ -569,6 +570,28 @@ def aggregate(folder: str | Path, reps: int = 2000, seed: int = 0, window: int =
         ],
         "settings": settings,
         "settings_differing": settings_differing,
+    }
+
+
+def random_walk_estimates(folder: str | Path, reps: int = 2000, seed: int = 0) -> dict[str, Any] | None:
+    """
+    A uniformly random policy's scores (``random_walk.json``, written by ``key_maze.py --random-walk``), with the
+    agents' intervals.
+
+    :param folder: the experiment's folder
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstraps
+    :return: ``{"seeds", "final_score": estimate, "paper_score": estimate, "command"}``, or None without the file
+    """
+    path = Path(folder) / "random_walk.json"
+    if not path.is_file():
+        return None
+    walk = json.loads(path.read_text())
+    return {
+        "seeds": walk["seeds"],
+        "final_score": interval_estimates(walk["final_score"], reps, seed),
+        "paper_score": interval_estimates(walk["paper_score"], reps, seed),
+        "command": " ".join(walk["meta"]["argv"]),
     }
 
 
@@ -608,6 +631,12 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append(f"| {policy} | {_seeds_text(row['seeds'])} | " + " | ".join(cells) + " |")
     if result.get("random_good_rate") is not None:
         lines += ["", f"Good-action rate of a uniformly random action: {result['random_good_rate']:.3f}."]
+    if (walk := result.get("random_walk")) is not None:
+        lines += [
+            "",
+            f"A uniformly random policy (`{walk['command']}`, seeds {walk['seeds']}): paper score "
+            f"{interval_text(walk['paper_score'])}, final score {interval_text(walk['final_score'])} (IQM [CI]).",
+        ]
     for measure in MEASURES:
         sentences = [row["sentence"] for row in result["comparisons"] if row["measure"] == measure]
         if sentences:
@@ -638,6 +667,9 @@ def plot(result: dict[str, Any], path: str | Path) -> None:
             continue
         left.plot(curve["gradient_steps"], curve["iqm"], color=colors(i), label=f"{policy} (n={curve['n']})")
         left.fill_between(curve["gradient_steps"], curve["ci_low"], curve["ci_high"], color=colors(i), alpha=0.2)
+    walk = result.get("random_walk")
+    if walk is not None:
+        left.axhline(walk["paper_score"]["iqm"], color="gray", linestyle="--", label="uniformly random policy")
     left.set_xlabel("gradient steps")
     left.set_ylabel(f"score ({result['paper_window']}-epoch running mean)")
     left.set_title("Paper protocol: IQM over seeds, 95 % bootstrap band")
@@ -652,6 +684,9 @@ def plot(result: dict[str, Any], path: str | Path) -> None:
     right.set_yticks(
         range(len(rows)), [f"{policy} (n={result['policies'][policy]['final_score']['n']})" for _, policy in rows]
     )
+    if walk is not None:
+        right.axvline(walk["final_score"]["iqm"], color="gray", linestyle="--", label="uniformly random policy")
+        right.legend(fontsize="small", loc="upper left")
     right.invert_yaxis()
     right.set_xlabel("final score")
     right.set_title("Final score: IQM, 95 % CI")

@@ -25,6 +25,7 @@ statistics over whatever seeds are present::
     python examples/key_maze.py --kind crar --seed 0 --gradient-steps 20000   # one run
     python examples/aggregate.py results/key_maze                             # intervals over the seeds present
     python examples/key_maze.py --quick                                       # 3000 gradient steps, both agents
+    python examples/key_maze.py --random-walk --seed 0 1 2 3 4                # a random policy's scores, no training
 
 The default length is the paper's: 250 epochs of 2000 gradient steps.
 """
@@ -32,6 +33,7 @@ The default length is the paper's: 250 epochs of 2000 gradient steps.
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 import common
 import gymnasium as gym
@@ -85,12 +87,14 @@ def act(model: CRAR, obs: np.ndarray, depth: int, model_based: bool, generator: 
     return actions.cpu().numpy()
 
 
-def score(model: CRAR, depth: int, model_based: bool, n_steps: int = 200, epsilon: float = 0.1, seed: int = 0) -> float:
+def score(
+    model: CRAR | None, depth: int, model_based: bool, n_steps: int = 200, epsilon: float = 0.1, seed: int = 0
+) -> float:
     """
     The paper's protocol: the mean episode return over ``n_steps`` test steps on the held-out mazes (the same maze
     sequence at every call).
 
-    :param model: the agent
+    :param model: the agent, or None for a uniformly random policy (every action random)
     :param depth: planning depth D
     :param model_based: act with the pure model-based planner (random branches, no Q)
     :param n_steps: test steps
@@ -105,7 +109,10 @@ def score(model: CRAR, depth: int, model_based: bool, n_steps: int = 200, epsilo
     returns, episode_return = [], 0.0
     for _ in range(n_steps):
         random_action = rng.random() < epsilon
-        action = int(rng.integers(4)) if random_action else int(act(model, obs[None], depth, model_based, generator)[0])
+        if model is None or random_action:
+            action = int(rng.integers(4))
+        else:
+            action = int(act(model, obs[None], depth, model_based, generator)[0])
         obs, reward, terminated, truncated, _ = env.step(action)
         episode_return += float(reward)
         if terminated or truncated:
@@ -117,12 +124,14 @@ def score(model: CRAR, depth: int, model_based: bool, n_steps: int = 200, epsilo
     return float(np.mean(returns))
 
 
-def score_mazes(model: CRAR, depth: int, model_based: bool, n_mazes: int = 100, epsilon: float = 0.1, seed: int = 0) -> float:
+def score_mazes(
+    model: CRAR | None, depth: int, model_based: bool, n_mazes: int = 100, epsilon: float = 0.1, seed: int = 0
+) -> float:
     """
     The low-variance protocol: the mean return of one 50-step episode on each of ``n_mazes`` fixed held-out mazes
     (maze ``i`` is the first maze of ``reset(seed=KEY_MAZE_TEST_SEED + i)``), the mazes played side by side.
 
-    :param model: the agent
+    :param model: the agent, or None for a uniformly random policy (every action random)
     :param depth: planning depth D
     :param model_based: act with the pure model-based planner
     :param n_mazes: number of mazes
@@ -138,8 +147,10 @@ def score_mazes(model: CRAR, depth: int, model_based: bool, n_mazes: int = 100, 
     active = np.ones(n_mazes, dtype=bool)
     while active.any():
         index = np.flatnonzero(active)
-        actions = act(model, obs[index], depth, model_based, generator)
-        random = rng.random(len(index)) < epsilon
+        actions = np.zeros(len(index), dtype=np.int64)
+        if model is not None:
+            actions = act(model, obs[index], depth, model_based, generator)
+        random = (rng.random(len(index)) < epsilon) | (model is None)
         actions[random] = rng.integers(4, size=int(random.sum()))
         for i, action in zip(index, actions, strict=True):
             obs[i], reward, terminated, truncated, _ = envs[i].step(int(action))
@@ -242,6 +253,34 @@ def run(kind: str, seed: int, args: argparse.Namespace) -> dict:
     return result
 
 
+def random_walk(seeds: list[int], n_mazes: int, n_steps: int, epochs: int) -> dict[str, Any]:
+    """
+    The scores of a uniformly random policy under both protocols, the floor against which the agents' scores read:
+    per seed, the low-variance protocol on the same ``n_mazes`` held-out mazes as the agents, and the paper's protocol
+    (``n_steps`` test steps per epoch, the mean of ``epochs`` epochs, each epoch's actions seeded as
+    :class:`ScoreCallback` seeds them: by its gradient step).
+
+    :param seeds: seeds of the random actions
+    :param n_mazes: held-out mazes of the low-variance protocol
+    :param n_steps: test steps of one paper-protocol score
+    :param epochs: paper-protocol scores averaged per seed
+    :return: ``{"final_score": [per seed], "paper_score": [per seed], ...}``
+    """
+    final = [score_mazes(None, 0, False, n_mazes=n_mazes, epsilon=1.0, seed=seed) for seed in seeds]
+    paper = [
+        float(np.mean([score(None, 0, False, n_steps=n_steps, epsilon=1.0, seed=seed * epochs + k) for k in range(epochs)]))
+        for seed in seeds
+    ]
+    return {
+        "seeds": seeds,
+        "final_mazes": n_mazes,
+        "eval_steps": n_steps,
+        "epochs": epochs,
+        "final_score": final,
+        "paper_score": paper,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--kind", nargs="+", choices=["crar", "ddqn"], default=["crar", "ddqn"], help="agents to train")
@@ -258,13 +297,26 @@ def main() -> None:
     parser.add_argument("--diagnostic-mazes", type=int, default=20, help="mazes per set of the per-state diagnostic")
     parser.add_argument("--save-agents", action="store_true", help="also save each trained agent (<output-dir>/agents/)")
     parser.add_argument("--quick", action="store_true", help="3000 gradient steps scored every 1000, 20 final mazes")
+    parser.add_argument(
+        "--random-walk",
+        action="store_true",
+        help="only score a uniformly random policy under both protocols (no training), one score per --seed, "
+        "written to <output-dir>/random_walk.json",
+    )
     add_common_arguments(parser, "results/key_maze")
     args = parser.parse_args()
+    set_threads(args.threads)
+    if args.random_walk:
+        start, meta = time.perf_counter(), run_metadata()
+        walk = random_walk(args.seed, args.final_mazes, args.eval_steps, epochs=10)
+        meta["wall_seconds"] = round(time.perf_counter() - start, 1)
+        write_json(args.output_dir / "random_walk.json", {"experiment": "key_maze_random_walk", "meta": meta, **walk})
+        print(f"random walk: final {np.mean(walk['final_score']):.2f}, paper {np.mean(walk['paper_score']):.2f}")
+        return
     if args.quick:
         args.gradient_steps, args.eval_freq, args.final_mazes = 3000, 1000, 20
         if args.output_dir == Path("results/key_maze"):
             args.output_dir = Path("results/key_maze_quick")
-    set_threads(args.threads)
     for seed in args.seed:
         for kind in args.kind:
             run(kind, seed, args)

@@ -94,6 +94,26 @@ def test_key_maze_writes_one_result_file_per_agent_and_seed(tmp_path, run_exampl
         assert (tmp_path / "agents" / name).stat().st_size > 0
 
 
+def test_key_maze_random_walk_is_scored_and_aggregated(tmp_path, run_example):
+    """``--random-walk`` scores a uniformly random policy under both protocols, and the aggregation reports it."""
+    args = ("--random-walk", "--seed", "0", "1", "--final-mazes", "3", "--eval-steps", "20", "--threads", "1")
+    run_example("key_maze.py", *args, "--output-dir", str(tmp_path))
+    walk = json.loads((tmp_path / "random_walk.json").read_text())
+    assert walk["seeds"] == [0, 1] and walk["final_mazes"] == 3 and "--random-walk" in walk["meta"]["argv"]
+    for protocol in ("final_score", "paper_score"):
+        assert len(walk[protocol]) == 2 and all(-5.0 <= value <= 3.0 for value in walk[protocol])
+    # the same seed gives the same scores; the aggregation reads the file beside the runs
+    run_example("key_maze.py", *args, "--output-dir", str(tmp_path / "again"))
+    assert json.loads((tmp_path / "again" / "random_walk.json").read_text())["final_score"] == walk["final_score"]
+    spec = importlib.util.spec_from_file_location("aggregate", ROOT / "examples" / "aggregate.py")
+    assert spec is not None and spec.loader is not None
+    aggregate = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(aggregate)
+    estimates = aggregate.random_walk_estimates(tmp_path, reps=20)
+    assert estimates["seeds"] == [0, 1] and estimates["final_score"]["values"] == walk["final_score"]
+    assert aggregate.random_walk_estimates(tmp_path / "nothing") is None
+
+
 def test_catcher_writes_catch_rates_and_figures(tmp_path, run_example):
     output = tmp_path / "catcher.json"
     run_example(
