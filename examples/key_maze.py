@@ -87,9 +87,7 @@ def act(model: CRAR, obs: np.ndarray, depth: int, model_based: bool, generator: 
     return actions.cpu().numpy()
 
 
-def score(
-    model: CRAR | None, depth: int, model_based: bool, n_steps: int = 200, epsilon: float = 0.1, seed: int = 0
-) -> float:
+def score(model: CRAR | None, depth: int, model_based: bool, n_steps: int = 200, epsilon: float = 0.1, seed: int = 0) -> float:
     """
     The paper's protocol: the mean episode return over ``n_steps`` test steps on the held-out mazes (the same maze
     sequence at every call).

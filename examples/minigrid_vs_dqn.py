@@ -14,7 +14,12 @@ environment without one): CRAR with ``CnnPolicy`` and planning depth 1, and DQN 
 - the same target refresh: CRAR counts ``target_update_interval`` in gradient steps, DQN in environment steps, so
   DQN's is ``target_update_interval * train_freq / gradient_steps``.
 
-Both are scored every ``--eval-freq`` environment steps (mean return of ``--eval-episodes`` deterministic episodes
+``--algo ppo_zoo`` adds the yardstick the zoo publishes for MiniGrid: SB3's PPO with the installed rl_zoo3's own
+``hyperparams/ppo.yml`` entry for the environment (MiniGrid's flat symbolic observation, ``FlatObsWrapper``, not
+pixels; 8 environments; observations and rewards normalised as the zoo does), run here on the same evaluation
+environments and protocol.
+
+Every agent is scored every ``--eval-freq`` environment steps (mean return of ``--eval-episodes`` deterministic episodes
 on an environment seeded apart from training) and at the end over ``--final-episodes`` episodes. One result file
 per (algorithm, environment, seed), ``<output-dir>/runs/<env>/<algo>_seed<k>.json``:
 ``{"experiment", "kind", "seed", "env_id", "meta": {argv, commit, machine, ...}, "settings", "history": [...],
@@ -44,12 +49,12 @@ import crar_envs
 import numpy as np
 import torch as th
 from common import add_common_arguments, run_metadata, set_threads, write_json
-from stable_baselines3 import DQN
+from stable_baselines3 import DQN, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
 
 from sb3_crar import CRAR
 from sb3_crar.policies import DEFAULT_NET_ARCH, CRARCnnEncoder
@@ -57,7 +62,7 @@ from sb3_crar.policies import DEFAULT_NET_ARCH, CRARCnnEncoder
 ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
 #: ``dqn_sb3``: SB3's DQN with its own ``CnnPolicy`` (NatureCNN, 512 ReLU features, Adam, gradient clip 10) and the
 #: entry's shared settings: a reference for what the shared encoder and optimizer cost or buy.
-ALGOS = ("crar", "dqn", "dqn_sb3")
+ALGOS = ("crar", "dqn", "dqn_sb3", "ppo_zoo")
 #: The zoo entry used for an environment that has none.
 FALLBACK_ENTRY = "MiniGrid-Empty-8x8-v0"
 #: Added to the run's seed for the evaluation environment.
@@ -98,6 +103,48 @@ def zoo_settings(env_id: str) -> dict[str, Any]:
     # the package's own file, in the zoo's format (a "dict(...)" string, which the zoo evaluates too)
     entry["policy_kwargs"] = eval(policy_kwargs, {"dict": dict}) if isinstance(policy_kwargs, str) else dict(policy_kwargs)
     return entry
+
+
+def zoo_ppo_settings(env_id: str) -> dict[str, Any]:
+    """
+    The environment's PPO entry in the installed rl_zoo3's ``hyperparams/ppo.yml`` (the zoo's own file).
+
+    :param env_id: a MiniGrid id
+    :return: the entry's hyperparameters
+    :raises SystemExit: when the zoo has no PPO entry for the environment
+    """
+    import yaml
+
+    config = yaml.safe_load((resources.files("rl_zoo3") / "hyperparams" / "ppo.yml").read_text())
+    if env_id not in config:
+        minigrid = sorted(name for name in config if name.startswith("MiniGrid"))
+        raise SystemExit(f"--algo ppo_zoo: rl_zoo3's ppo.yml has no entry for {env_id}; it has {minigrid}")
+    return dict(config[env_id])
+
+
+def make_ppo(settings: dict[str, Any], env_id: str, seed: int) -> tuple[PPO, VecEnv, VecEnv]:
+    """
+    SB3's PPO as the zoo builds it from its entry: the entry's wrapper, ``n_envs`` environments, ``VecNormalize`` when
+    the entry normalises (the discount its gamma; the evaluation environment normalises observations only, with the
+    training statistics, synchronised before each evaluation).
+
+    :param settings: from :func:`zoo_ppo_settings` (``n_timesteps`` possibly changed by the command line)
+    :param env_id: a MiniGrid id
+    :param seed: the run's seed
+    :return: the model, its training environment and the evaluation environment
+    """
+    import importlib
+
+    module, _, name = str(settings["env_wrapper"]).rpartition(".")
+    wrapper = getattr(importlib.import_module(module), name)
+    not_ppo_arguments = ("env_wrapper", "normalize", "n_envs", "n_timesteps", "policy")
+    hyperparams = {k: v for k, v in settings.items() if k not in not_ppo_arguments}
+    env = make_vec_env(env_id, n_envs=int(settings.get("n_envs", 1)), seed=seed, wrapper_class=wrapper)
+    eval_env = make_vec_env(env_id, n_envs=1, seed=seed + EVAL_SEED_OFFSET, wrapper_class=wrapper)
+    if settings.get("normalize"):
+        env = VecNormalize(env, gamma=settings.get("gamma", 0.99))
+        eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
+    return PPO(settings["policy"], env, seed=seed, **hyperparams), env, eval_env
 
 
 def make_env(env_id: str, tile_size: int, seed: int) -> VecEnv:
@@ -174,10 +221,13 @@ def dqn_target_update_interval(settings: dict[str, Any]) -> int:
 def mean_return(model: BaseAlgorithm, env: VecEnv, n_episodes: int) -> float:
     """
     :param model: the agent
-    :param env: the evaluation environment
+    :param env: the evaluation environment (a ``VecNormalize`` one first takes the training environment's statistics)
     :param n_episodes: number of deterministic episodes
-    :return: the mean return
+    :return: the mean return (unnormalised)
     """
+    training_env = model.get_env()
+    if isinstance(env, VecNormalize) and training_env is not None:
+        sync_envs_normalization(training_env, env)
     returns, _ = evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
     return float(np.mean(returns))
 
@@ -203,9 +253,12 @@ class ReturnCallback(BaseCallback):
             history,
         )
         self.start = time.perf_counter()
+        self.next_eval = eval_freq
 
     def _on_step(self) -> bool:
-        if self.eval_freq > 0 and self.num_timesteps % self.eval_freq == 0:
+        # at the first step at or past each multiple of eval_freq (several environments add several steps at once)
+        if self.eval_freq > 0 and self.num_timesteps >= self.next_eval:
+            self.next_eval += self.eval_freq
             value = mean_return(self.model, self.eval_env, self.n_episodes)
             row = {
                 "timesteps": self.num_timesteps,
@@ -229,24 +282,39 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     :return: the result
     """
     meta = run_metadata()
-    settings = zoo_settings(env_id)
-    if args.timesteps is not None:
-        settings["n_timesteps"] = args.timesteps
-    for name in ("buffer_size", "learning_starts"):
-        if getattr(args, name) is not None:
-            settings[name] = getattr(args, name)
-    if args.tile_size is not None:
-        settings["tile_size"] = args.tile_size
+    model: BaseAlgorithm
+    if algo == "ppo_zoo":
+        settings = zoo_ppo_settings(env_id)
+        if args.timesteps is not None:
+            settings["n_timesteps"] = args.timesteps
+        model, env, eval_env = make_ppo(settings, env_id, seed)
+        recorded = {**settings, "observation_shape": list(env.observation_space.shape or ())}
+    else:
+        settings = zoo_settings(env_id)
+        if args.timesteps is not None:
+            settings["n_timesteps"] = args.timesteps
+        for name in ("buffer_size", "learning_starts"):
+            if getattr(args, name) is not None:
+                settings[name] = getattr(args, name)
+        if args.tile_size is not None:
+            settings["tile_size"] = args.tile_size
+        env = make_env(env_id, settings["tile_size"], seed)
+        eval_env = make_env(env_id, settings["tile_size"], seed + EVAL_SEED_OFFSET)
+        model = make_model(algo, settings, env, seed)
+        recorded = {
+            **{k: v for k, v in settings.items() if k != "policy_kwargs"},
+            "policy_kwargs": repr(settings["policy_kwargs"]),
+            "observation_shape": list(env.observation_space.shape or ()),
+            "dqn_target_update_interval": dqn_target_update_interval(settings),
+        }
     timesteps = int(settings["n_timesteps"])
-    env = make_env(env_id, settings["tile_size"], seed)
-    eval_env = make_env(env_id, settings["tile_size"], seed + EVAL_SEED_OFFSET)
-    model = make_model(algo, settings, env, seed)
     history: list[dict[str, Any]] = []
     start = time.perf_counter()
     model.learn(timesteps, callback=ReturnCallback(algo, eval_env, args.eval_freq, args.eval_episodes, history))
     train_seconds = time.perf_counter() - start
-    # the training episodes (epsilon-greedy), from the Monitor: did exploration ever reach the goal?
-    episode_returns = np.asarray(env.env_method("get_episode_rewards")[0], dtype=float)
+    # the training episodes (epsilon-greedy, or PPO's sampled actions), from the Monitors: did exploration ever reach
+    # the goal?
+    episode_returns = np.concatenate([np.asarray(r, dtype=float) for r in env.env_method("get_episode_rewards")])
     training = {"episodes": int(len(episode_returns)), "episodes_reaching_goal": int(np.sum(episode_returns > 0))}
     final = {algo: mean_return(model, eval_env, args.final_episodes)}
     meta["wall_seconds"] = round(time.perf_counter() - start, 1)
@@ -257,14 +325,11 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         "env_id": env_id,
         "meta": meta,
         "settings": {
-            **{k: v for k, v in settings.items() if k != "policy_kwargs"},
-            "policy_kwargs": repr(settings["policy_kwargs"]),
+            **recorded,
             "env_id": env_id,
-            "observation_shape": list(env.observation_space.shape or ()),
             "eval_freq": args.eval_freq,
             "eval_episodes": args.eval_episodes,
             "final_episodes": args.final_episodes,
-            "dqn_target_update_interval": dqn_target_update_interval(settings),
         },
         "history": history,
         "final": final,
@@ -280,7 +345,12 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     return result
 
 
-ALGO_LABELS = {"crar": "CRAR", "dqn": "DQN, CRAR's encoder", "dqn_sb3": "DQN, SB3's CnnPolicy"}
+ALGO_LABELS = {
+    "crar": "CRAR",
+    "dqn": "DQN, CRAR's encoder",
+    "dqn_sb3": "DQN, SB3's CnnPolicy",
+    "ppo_zoo": "PPO, the zoo's settings (flat symbolic obs)",
+}
 
 
 def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:

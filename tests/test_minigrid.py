@@ -116,3 +116,20 @@ def test_example_script_writes_one_file_per_algo_env_and_seed(tmp_path, run_exam
     (comparison,) = summary["comparisons"]
     assert comparison["baseline"] == "dqn" and not comparison["separate"] and "not testable" in comparison["sentence"]
     assert "| dqn | 2 (0, 1) |" in completed.stdout and (tmp_path / "summary" / "returns.png").stat().st_size > 0
+
+
+def test_example_script_runs_the_zoos_ppo_as_a_yardstick(tmp_path, run_example):
+    """``--algo ppo_zoo``: the installed rl_zoo3's own PPO entry (flat observations, 8 environments, VecNormalize)."""
+    pytest.importorskip("minigrid")
+    pytest.importorskip("rl_zoo3")
+    args = ["--env", "MiniGrid-DoorKey-5x5-v0", "--algo", "ppo_zoo", "--seed", "0", "--timesteps", "1024"]
+    args += ["--eval-freq", "500", "--eval-episodes", "1", "--final-episodes", "1"]
+    run_example("minigrid_vs_dqn.py", "--threads", "1", *args, "--output-dir", str(tmp_path))
+    result = json.loads((tmp_path / "runs" / "MiniGrid-DoorKey-5x5-v0" / "ppo_zoo_seed0.json").read_text())
+    settings = result["settings"]
+    assert result["kind"] == "ppo_zoo" and 0.0 <= result["final"]["ppo_zoo"] <= 1.0
+    assert settings["env_wrapper"] == "minigrid.wrappers.FlatObsWrapper" and settings["n_envs"] == 8
+    assert settings["normalize"] is True and settings["policy"] == "MlpPolicy" and settings["n_timesteps"] == 1024
+    # 8 environments add 8 steps at once: one evaluation at the first step past each multiple of --eval-freq
+    assert [row["timesteps"] for row in result["history"]] == [504, 1000]
+    assert 0 <= result["training"]["episodes_reaching_goal"] <= result["training"]["episodes"]
