@@ -113,6 +113,8 @@ def test_example_script_writes_one_file_per_algo_env_and_seed(tmp_path, run_exam
     dqn = summary["algos"]["dqn"]["final_return"]
     assert dqn["values"] == [result["final"]["dqn"], 0.5] and dqn["mean_ci"][0] <= dqn["mean"] <= dqn["mean_ci"][1]
     assert summary["algos"]["dqn"]["curve"]["timesteps"] == [100, 200]
+    training = result["training"]
+    assert summary["algos"]["dqn"]["training_goal"][0] == f"{training['episodes_reaching_goal']}/{training['episodes']}"
     (comparison,) = summary["comparisons"]
     assert comparison["baseline"] == "dqn" and not comparison["separate"] and "not testable" in comparison["sentence"]
     assert "| dqn | 2 (0, 1) |" in completed.stdout and (tmp_path / "summary" / "returns.png").stat().st_size > 0
