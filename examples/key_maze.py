@@ -255,8 +255,9 @@ def random_walk(seeds: list[int], n_mazes: int, n_steps: int, epochs: int) -> di
     """
     The scores of a uniformly random policy under both protocols, the floor against which the agents' scores read:
     per seed, the low-variance protocol on the same ``n_mazes`` held-out mazes as the agents, and the paper's protocol
-    (``n_steps`` test steps per epoch, the mean of ``epochs`` epochs, each epoch's actions seeded as
-    :class:`ScoreCallback` seeds them: by its gradient step).
+    averaged over ``epochs`` scores of ``n_steps`` test steps (the 10-epoch running mean's window), epoch ``k`` of seed
+    ``s`` drawing its actions with seed ``s * epochs + k`` (every score replays the same maze sequence, as the agents'
+    scores do; only the actions differ).
 
     :param seeds: seeds of the random actions
     :param n_mazes: held-out mazes of the low-variance protocol

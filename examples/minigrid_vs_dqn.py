@@ -24,11 +24,11 @@ on an environment seeded apart from training) and at the end over ``--final-epis
 per (algorithm, environment, seed), ``<output-dir>/runs/<env>/<algo>_seed<k>.json``:
 ``{"experiment", "kind", "seed", "env_id", "meta": {argv, commit, machine, ...}, "settings", "history": [...],
 "final": {"<algo>": mean return}, "training": {"episodes", "episodes_reaching_goal"}}`` (the training episodes,
-epsilon-greedy: whether exploration ever found the goal). ``--aggregate`` reads every run file of one environment's
-folder and writes ``summary.json``, ``summary.md`` and ``returns.png`` to ``--output-dir``: per algorithm, the final
-return's mean and IQM over seeds with 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``),
-CRAR against each DQN (probability of improvement, whether the intervals separate), the training time, and the
-return curves with their bands::
+epsilon-greedy or PPO's sampled actions: whether exploration ever found the goal). ``--aggregate`` reads every run
+file of one environment's folder and writes ``summary.json``, ``summary.md`` and ``returns.png`` to
+``--output-dir``: per algorithm, the final return's mean and IQM over seeds with 95 % stratified-bootstrap intervals
+(rliable, as in ``examples/aggregate.py``), CRAR against each other algorithm (probability of improvement, whether
+the intervals separate), the training time, and the return curves with their bands::
 
     python examples/minigrid_vs_dqn.py --env MiniGrid-Empty-8x8-v0 --seed 0 1 2          # crar and dqn, 3 seeds, 1e5 steps
     python examples/minigrid_vs_dqn.py --aggregate results/minigrid/runs/MiniGrid-Empty-8x8-v0 \\
@@ -135,6 +135,14 @@ def make_ppo(settings: dict[str, Any], env_id: str, seed: int) -> tuple[PPO, Vec
     """
     import importlib
 
+    for key, kind in (("env_wrapper", str), ("normalize", bool), ("learning_rate", float), ("clip_range", float)):
+        if key in settings and not isinstance(settings[key], kind):
+            # the zoo also takes wrapper lists, normalisation kwargs and "lin_..." schedules; no MiniGrid entry uses them
+            raise SystemExit(
+                f"--algo ppo_zoo: {key}={settings[key]!r} in rl_zoo3's ppo.yml is not supported here (a {kind.__name__} is)"
+            )
+    if "policy_kwargs" in settings:
+        raise SystemExit("--algo ppo_zoo: an entry with policy_kwargs is not supported here")
     module, _, name = str(settings["env_wrapper"]).rpartition(".")
     wrapper = getattr(importlib.import_module(module), name)
     not_ppo_arguments = ("env_wrapper", "normalize", "n_envs", "n_timesteps", "policy")
@@ -218,6 +226,17 @@ def dqn_target_update_interval(settings: dict[str, Any]) -> int:
     return max(1, round(settings["target_update_interval"] * train_freq / max(gradient_steps, 1)))
 
 
+def gradient_steps_of(model: BaseAlgorithm) -> int:
+    """
+    :param model: the agent
+    :return: its optimizer steps so far (PPO's ``_n_updates`` counts epochs: each is one step per minibatch)
+    """
+    if isinstance(model, PPO):
+        minibatches = -(-model.n_steps * model.n_envs // model.batch_size)
+        return int(model._n_updates) * minibatches
+    return int(model._n_updates)
+
+
 def mean_return(model: BaseAlgorithm, env: VecEnv, n_episodes: int) -> float:
     """
     :param model: the agent
@@ -258,11 +277,11 @@ class ReturnCallback(BaseCallback):
     def _on_step(self) -> bool:
         # at the first step at or past each multiple of eval_freq (several environments add several steps at once)
         if self.eval_freq > 0 and self.num_timesteps >= self.next_eval:
-            self.next_eval += self.eval_freq
+            self.next_eval = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
             value = mean_return(self.model, self.eval_env, self.n_episodes)
             row = {
                 "timesteps": self.num_timesteps,
-                "gradient_steps": int(self.model._n_updates),
+                "gradient_steps": gradient_steps_of(self.model),
                 self.algo: value,
                 "seconds": round(time.perf_counter() - self.start, 1),
             }
@@ -369,7 +388,12 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
     from aggregate import compare_means, experiment_runs, interval_estimates, mean_band
 
     runs = experiment_runs(folder, "minigrid")
-    settings = {key: sorted({str(run["settings"].get(key)) for run in runs}) for key in ("env_id", "n_timesteps", "eval_freq")}
+
+    def setting(run: dict[str, Any], key: str) -> str:
+        value = run["settings"].get(key)
+        return str(int(float(value))) if key == "n_timesteps" else str(value)  # 1e5 from the zoo file == 100000
+
+    settings = {key: sorted({setting(run, key) for run in runs}) for key in ("env_id", "n_timesteps", "eval_freq")}
     if any(len(values) > 1 for values in settings.values()):
         raise SystemExit(f"{folder} mixes runs of different settings: {settings}")
     summary: dict[str, Any] = {
@@ -460,7 +484,7 @@ def plot_returns(summary: dict[str, Any], path: Path) -> Path:
         ax.fill_between(curve["timesteps"], ci[:, 0], ci[:, 1], color=line.get_color(), alpha=0.2)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("mean return, deterministic episodes")
-    ax.set_title(f"{summary['env_id']} from pixels (mean over seeds, 95% CI)", fontsize=10)
+    ax.set_title(f"{summary['env_id']} (mean over seeds, 95% CI)", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     return save_figure(fig, path)
@@ -487,6 +511,13 @@ def main() -> None:
     if args.aggregate is not None:
         print(summary_markdown(aggregate_runs(args.aggregate, args.output_dir)))
         return
+    if "ppo_zoo" in args.algo:
+        for env_id in args.env:
+            zoo_ppo_settings(env_id)  # every environment has an entry, before anything trains
+        ignored = [flag for flag in ("buffer_size", "learning_starts", "tile_size") if getattr(args, flag) is not None]
+        if ignored and set(args.algo) == {"ppo_zoo"}:
+            flags = ", ".join("--" + flag.replace("_", "-") for flag in ignored)
+            parser.error(f"{flags}: not a setting of --algo ppo_zoo (the zoo's PPO entry sets its own)")
     set_threads(args.threads)
     for env_id in args.env:
         for seed in args.seed:

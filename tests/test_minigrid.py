@@ -135,3 +135,55 @@ def test_example_script_runs_the_zoos_ppo_as_a_yardstick(tmp_path, run_example):
     # 8 environments add 8 steps at once: one evaluation at the first step past each multiple of --eval-freq
     assert [row["timesteps"] for row in result["history"]] == [504, 1000]
     assert 0 <= result["training"]["episodes_reaching_goal"] <= result["training"]["episodes"]
+
+
+def _minigrid_example():
+    """examples/minigrid_vs_dqn.py as a module (its folder on sys.path for its ``common`` import)."""
+    import importlib.util
+    from pathlib import Path
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    sys.path.insert(0, str(examples))
+    try:
+        spec = importlib.util.spec_from_file_location("minigrid_vs_dqn", examples / "minigrid_vs_dqn.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(examples))
+    return module
+
+
+def test_zoo_ppo_evaluates_with_the_training_statistics_and_raw_returns():
+    pytest.importorskip("minigrid")
+    pytest.importorskip("rl_zoo3")
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    example = _minigrid_example()
+    settings = dict(example.zoo_ppo_settings("MiniGrid-DoorKey-5x5-v0"), n_steps=16, batch_size=32)
+    model, env, eval_env = example.make_ppo(settings, "MiniGrid-DoorKey-5x5-v0", seed=0)
+    assert isinstance(env, VecNormalize) and env.training and env.norm_reward
+    assert isinstance(eval_env, VecNormalize) and not eval_env.training and not eval_env.norm_reward
+    model.learn(256)
+    assert example.gradient_steps_of(model) == model._n_updates * 4  # 16 steps x 8 envs / batch 32 per epoch
+    assert not np.allclose(eval_env.obs_rms.mean, env.obs_rms.mean)
+    value = example.mean_return(model, eval_env, n_episodes=1)
+    np.testing.assert_array_equal(eval_env.obs_rms.mean, env.obs_rms.mean)  # synchronised before the episodes
+    assert 0.0 <= value <= 1.0  # MiniGrid's own reward (the Monitor's, below the normalisation)
+    with pytest.raises(SystemExit, match="no entry for MiniGrid-Empty-8x8-v0"):
+        example.zoo_ppo_settings("MiniGrid-Empty-8x8-v0")
+    with pytest.raises(SystemExit, match="normalize="):
+        example.make_ppo({**settings, "normalize": "dict(norm_obs=True)"}, "MiniGrid-DoorKey-5x5-v0", seed=0)
+
+
+def test_zoo_ppo_refuses_the_flags_it_does_not_take():
+    pytest.importorskip("minigrid")
+    completed = subprocess.run(
+        [sys.executable, "examples/minigrid_vs_dqn.py", "--env", "MiniGrid-DoorKey-5x5-v0", "--algo", "ppo_zoo"]
+        + ["--tile-size", "4", "--timesteps", "8"],
+        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert completed.returncode == 2 and "--tile-size: not a setting of --algo ppo_zoo" in completed.stderr
