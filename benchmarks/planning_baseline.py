@@ -55,18 +55,19 @@ def worker(seconds: float) -> dict[str, float]:
             x = policy.encode(obs)
             return policy.q_values(x) if depth == 0 else plan(policy, x, branching[depth])[1]
 
-    def predict(depth: int) -> Any:
-        model.planning_depth = depth
+    def predict(depth: int) -> Any:  # the depth is set before each block of calls, outside the timing
         return model.predict(obs_np, deterministic=True)
 
     calls = {f"d{d}_ms": (act, d) for d in DEPTHS} | {f"predict_d{d}_ms": (predict, d) for d in DEPTHS}
     samples: dict[str, list[float]] = {key: [] for key in calls}
     for _ in range(50):
         for fn, depth in calls.values():
+            model.planning_depth = depth
             fn(depth)
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
         for key, (fn, depth) in calls.items():
+            model.planning_depth = depth
             for _ in range(20):
                 start = time.perf_counter()
                 fn(depth)
