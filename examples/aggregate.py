@@ -523,7 +523,9 @@ def _settings(runs: list[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, dic
     return common, differing
 
 
-def aggregate(folder: str | Path, reps: int = 2000, seed: int = 0, window: int = 10) -> dict[str, Any]:
+def aggregate(
+    folder: str | Path, reps: int = 2000, seed: int = 0, window: int = 10, random_walk: str | Path | None = None
+) -> dict[str, Any]:
     """
     Every statistic of an experiment's runs (see the module's docstring).
 
@@ -531,6 +533,9 @@ def aggregate(folder: str | Path, reps: int = 2000, seed: int = 0, window: int =
     :param reps: bootstrap replications
     :param seed: seed of the bootstraps
     :param window: number of epochs of the paper protocol's running mean
+    :param random_walk: the random policy's file (``key_maze.py --random-walk``); default
+        ``<folder>/random_walk.json``. It does not depend on the training length, so runs of another length can
+        share one file.
     :return: the content of ``summary.json``
     """
     runs = load_runs(folder)
@@ -558,7 +563,9 @@ def aggregate(folder: str | Path, reps: int = 2000, seed: int = 0, window: int =
         "comparisons": compare(summary, values, claim_pairs(kinds), reps, seed),
         "curves": curves(runs, kinds, reps, seed, window),
         "random_good_rate": float(np.mean(random_rates)) if random_rates else None,
-        "random_walk": random_walk_estimates(folder, reps, seed),
+        "random_walk": random_walk_estimates(
+            Path(folder) / "random_walk.json" if random_walk is None else random_walk, reps, seed
+        ),
         "runs": [
             {
                 "file": run["file"],
@@ -573,21 +580,23 @@ def aggregate(folder: str | Path, reps: int = 2000, seed: int = 0, window: int =
     }
 
 
-def random_walk_estimates(folder: str | Path, reps: int = 2000, seed: int = 0) -> dict[str, Any] | None:
+def random_walk_estimates(path: str | Path, reps: int = 2000, seed: int = 0) -> dict[str, Any] | None:
     """
-    A uniformly random policy's scores (``random_walk.json``, written by ``key_maze.py --random-walk``), with the
-    agents' intervals.
+    A uniformly random policy's scores (the file written by ``key_maze.py --random-walk``), with the agents'
+    intervals.
 
-    :param folder: the experiment's folder
+    :param path: the file
     :param reps: bootstrap replications
     :param seed: seed of the bootstraps
-    :return: ``{"seeds", "final_score": estimate, "paper_score": estimate, "command"}``, or None without the file
+    :return: ``{"file", "seeds", "final_score": estimate, "paper_score": estimate, "command"}``, or None without
+        the file
     """
-    path = Path(folder) / "random_walk.json"
+    path = Path(path)
     if not path.is_file():
         return None
     walk = json.loads(path.read_text())
     return {
+        "file": str(path),
         "seeds": walk["seeds"],
         "final_score": interval_estimates(walk["final_score"], reps, seed),
         "paper_score": interval_estimates(walk["paper_score"], reps, seed),
@@ -709,8 +718,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstraps (default 0)")
     parser.add_argument("--window", type=int, default=10, help="epochs of the paper protocol's running mean (default 10)")
     parser.add_argument("--output-dir", type=Path, default=None, help="where to write the outputs (default: the folder)")
+    parser.add_argument(
+        "--random-walk",
+        type=Path,
+        default=None,
+        help="the random policy's scores (key_maze.py --random-walk; default: <folder>/random_walk.json)",
+    )
     args = parser.parse_args(argv)
-    result = aggregate(args.folder, args.reps, args.seed, args.window)
+    result = aggregate(args.folder, args.reps, args.seed, args.window, args.random_walk)
     output_dir = args.output_dir or args.folder
     output_dir.mkdir(parents=True, exist_ok=True)
     (output_dir / "summary.json").write_text(json.dumps(result, indent=2) + "\n")

@@ -149,3 +149,17 @@ def test_a_single_seed_never_separates(tmp_path):
     assert result["policies"]["crar_D3"]["final_score"]["n"] == 1
     row = _comparison(result, "crar_D3", "ddqn", "final_score")
     assert not row["separate"] and "not testable" in row["sentence"]
+
+
+def test_random_walk_from_another_folder(tmp_path, run_example):
+    folder = _write_runs(tmp_path / "key_maze_long", seeds=[0, 1])
+    walk_file = tmp_path / "key_maze" / "random_walk.json"
+    walk_file.parent.mkdir()
+    walk = {"seeds": [0, 1, 2], "final_score": [-3.1, -3.2, -3.3], "paper_score": [-3.0, -3.4, -3.2]}
+    walk_file.write_text(json.dumps({**walk, "meta": {"argv": ["examples/key_maze.py", "--random-walk"]}}))
+    assert aggregate.aggregate(folder, reps=REPS)["random_walk"] is None  # none in the folder itself
+    run_example("aggregate.py", str(folder), "--reps", str(REPS), "--random-walk", str(walk_file))
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["random_walk"]["file"] == str(walk_file) and summary["random_walk"]["seeds"] == [0, 1, 2]
+    assert summary["random_walk"]["final_score"]["mean"] == pytest.approx(-3.2)
+    assert "A uniformly random policy (`examples/key_maze.py --random-walk`" in (folder / "summary.md").read_text()
