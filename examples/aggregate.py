@@ -563,9 +563,7 @@ def aggregate(
         "comparisons": compare(summary, values, claim_pairs(kinds), reps, seed),
         "curves": curves(runs, kinds, reps, seed, window),
         "random_good_rate": float(np.mean(random_rates)) if random_rates else None,
-        "random_walk": random_walk_estimates(
-            Path(folder) / "random_walk.json" if random_walk is None else random_walk, reps, seed
-        ),
+        "random_walk": random_walk_estimates(folder if random_walk is None else random_walk, reps, seed),
         "runs": [
             {
                 "file": run["file"],
@@ -585,13 +583,15 @@ def random_walk_estimates(path: str | Path, reps: int = 2000, seed: int = 0) -> 
     A uniformly random policy's scores (the file written by ``key_maze.py --random-walk``), with the agents'
     intervals.
 
-    :param path: the file
+    :param path: the file, or a folder holding it as ``random_walk.json``
     :param reps: bootstrap replications
     :param seed: seed of the bootstraps
     :return: ``{"file", "seeds", "final_score": estimate, "paper_score": estimate, "command"}``, or None without
         the file
     """
     path = Path(path)
+    if path.is_dir():
+        path = path / "random_walk.json"
     if not path.is_file():
         return None
     walk = json.loads(path.read_text())
