@@ -33,6 +33,10 @@ the mean over seeds with its 95 % stratified-bootstrap band, rliable as in ``exa
     python examples/exploration.py --seed 0 --threads 1    # 100k gradient steps, the paper's length (one seed)
     python examples/exploration.py --quick                 # 3000 gradient steps
     python examples/exploration.py --aggregate results/exploration
+
+A run longer than a working session can be cut into segments (``examples/resumable.py``): with
+``--checkpoint-every 5000 --stop-after 100`` it stops at the first checkpoint after 100 minutes of training, and the
+same command run again resumes there; the resumed run computes the same numbers as an uninterrupted one.
 """
 
 import argparse
@@ -47,6 +51,7 @@ import torch as th
 from common import add_common_arguments, apply_quick, make_model, run_metadata, set_threads, true_transitions, write_json
 from crar_envs import SimpleMazeEnv
 from crar_envs.grid import AGENT
+from resumable import add_checkpoint_arguments, check_checkpoint_arguments, remove_checkpoint, train_offline
 
 from sb3_crar.exploration import EpisodeMemory, novelty, novelty_plan
 from sb3_crar.metrics import encode_observations, predicted_next_states, transition_accuracy
@@ -286,7 +291,9 @@ def main() -> None:
     parser.add_argument("--depth", type=int, default=3, help="length of the novelty planner's action sequences")
     parser.add_argument("--along-path", action="store_true", help="score a sequence by its most novel predicted state")
     parser.add_argument("--epsilon", type=float, default=0.1, help="random-action probability of novelty_epsilon")
+    add_checkpoint_arguments(parser)
     args = parser.parse_args()
+    check_checkpoint_arguments(parser, args)
     if args.aggregate is not None:
         print(summary_markdown(aggregate_runs(args.aggregate)))
         return
@@ -315,10 +322,16 @@ def main() -> None:
     data_obs = np.unique(np.concatenate([buffer.observations[:size, 0], buffer.next_observations[:size, 0]]), axis=0)
     data_cells = agent_cells(data_obs)
 
-    # 2. Training, offline.
-    start = time.perf_counter()
-    model.learn_offline(args.gradient_steps)
-    train_seconds = time.perf_counter() - start
+    # 2. Training, offline (resumed from a checkpoint when there is one: see examples/resumable.py).
+    checkpoint = out / "checkpoints" / f"crar_seed{args.seed}"
+    settings = {"seed": args.seed, "transitions": args.transitions, "gradient_steps": args.gradient_steps}
+    settings["top_rows"] = sorted(top_rows)
+    model, segments = train_offline(
+        model, args.gradient_steps, checkpoint, args.checkpoint_every, args.stop_after, settings, meta
+    )
+    if segments is None:
+        return
+    train_seconds = sum(segment["train_seconds"] for segment in segments)
     policy = model.policy
     assert isinstance(policy, CRARPolicy)
     policy.set_training_mode(False)
@@ -387,7 +400,7 @@ def main() -> None:
         "experiment": "exploration",
         "kind": "crar",
         "seed": args.seed,
-        "meta": {**meta, "wall_seconds": round(time.perf_counter() - run_start, 1)},
+        "meta": {**meta, "wall_seconds": round(time.perf_counter() - run_start, 1), "segments": segments},
         "transitions": args.transitions,
         "gradient_steps": args.gradient_steps,
         "top_rows": sorted(top_rows),
@@ -411,6 +424,7 @@ def main() -> None:
         "figure": str(figure),
     }
     write_json(out / "runs" / f"crar_seed{args.seed}.json", results)
+    remove_checkpoint(checkpoint)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,11 @@ Results in ``results/simple_maze[_quick]/``.
 
     python examples/simple_maze.py            # 100k gradient steps per variant, the paper's length
     python examples/simple_maze.py --quick    # 3000 gradient steps per variant
+    python examples/simple_maze.py --variants no_Ld --checkpoint-every 5000 --stop-after 100   # stop, then resume
+
+A run of one variant can be cut into segments (``examples/resumable.py``): with ``--checkpoint-every N`` and
+``--stop-after MINUTES`` it stops at the first checkpoint after that much training, and the same command run again
+resumes there, computing the same numbers as an uninterrupted run.
 
 ``--aggregate`` reads the ``results.json`` of several runs (one folder per seed) and writes, per variant and measure,
 the mean and IQM over seeds with their 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``)
@@ -27,13 +32,13 @@ to ``<output-dir>/summary.json`` and ``summary.md``::
 
 import argparse
 import json
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from common import add_common_arguments, apply_quick, make_model, run_metadata, set_threads, true_transitions, write_json
 from crar_envs import SimpleMazeEnv
+from resumable import add_checkpoint_arguments, check_checkpoint_arguments, remove_checkpoint, train_offline
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_crar import CRAR
@@ -144,7 +149,11 @@ def main() -> None:
         "--stop-gradient-next", action="store_true", help="e(s') without gradient in L_tau and L'_d1 (beyond the paper)"
     )
     add_common_arguments(parser, OUTPUT_DIR, threads=0, quick=f"{QUICK['gradient_steps']} gradient steps per variant")
+    add_checkpoint_arguments(parser)
     args = parser.parse_args()
+    check_checkpoint_arguments(parser, args)
+    if args.checkpoint_every and len(args.variants) > 1:
+        parser.error(f"--checkpoint-every: one variant a run (--variants NAME), got {args.variants}")
     if args.aggregate is not None:
         if args.output_dir == Path(OUTPUT_DIR):
             parser.error("--aggregate needs --output-dir (where the summary goes)")
@@ -155,8 +164,9 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     set_threads(args.threads)
 
+    meta = run_metadata()
     results: dict[str, Any] = {
-        **run_metadata(),
+        **meta,
         "seed": args.seed,
         "stop_gradient_next": args.stop_gradient_next,
         "transitions": args.transitions,
@@ -177,17 +187,30 @@ def main() -> None:
         maze = env.envs[0].unwrapped
         assert isinstance(maze, SimpleMazeEnv)
         observations, states, next_index, labels = true_transitions(maze)
-        start = time.perf_counter()
-        model.learn_offline(args.gradient_steps)
-        seconds = time.perf_counter() - start
+        checkpoint = out / "checkpoints" / name
+        settings = {"seed": args.seed, "transitions": args.transitions, "gradient_steps": args.gradient_steps}
+        settings |= {"variant": name, "stop_gradient_next": args.stop_gradient_next}
+        model, segments = train_offline(
+            model, args.gradient_steps, checkpoint, args.checkpoint_every, args.stop_after, settings, meta
+        )
+        if segments is None:
+            return
+        seconds = sum(segment["train_seconds"] for segment in segments)
         metrics = evaluate(model, observations, states, next_index)
         figure = save_abstract_state_figure(
             out / f"{name}.png", model.policy, observations, labels, title=f"simple maze, {name}, {args.gradient_steps} steps"
         )
-        results["variants"][name] = {**metrics, "train_wall_seconds": round(seconds, 1), "figure": str(figure)}
+        results["variants"][name] = {
+            **metrics,
+            "train_wall_seconds": round(seconds, 1),
+            "figure": str(figure),
+            "segments": segments,
+        }
         print(name, {k: round(v, 3) for k, v in metrics.items()}, f"{seconds:.0f} s", flush=True)
     dataset.unlink()
     write_json(out / "results.json", results)
+    for name in args.variants:
+        remove_checkpoint(out / "checkpoints" / name)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import gymnasium as gym
+import pytest
 
 from sb3_crar import CRAR
 
@@ -52,6 +53,22 @@ def test_simple_maze_writes_metrics_and_figures(tmp_path, run_example):
         assert 0.0 <= row["trustworthiness"] <= 1.0 and 0.0 <= row["transition_accuracy"] <= 1.0
         assert (tmp_path / f"{name}.png").stat().st_size > 0
     assert not (tmp_path / "dataset.pkl").exists()
+
+
+def test_simple_maze_stopped_and_resumed_computes_the_same_metrics(tmp_path, run_example):
+    args = ["--gradient-steps", "4", "--transitions", "100", "--threads", "1", "--variants", "no_Ld"]
+    run_example("simple_maze.py", *args, "--output-dir", str(tmp_path / "whole"))
+    cut = [*args, "--output-dir", str(tmp_path / "cut"), "--checkpoint-every", "2", "--stop-after", "0"]
+    assert "stopped at gradient step 2 of 4" in run_example("simple_maze.py", *cut).stdout
+    assert "resuming from gradient step 2 of 4" in run_example("simple_maze.py", *cut).stdout
+    whole = json.loads((tmp_path / "whole" / "results.json").read_text())["variants"]["no_Ld"]
+    resumed = json.loads((tmp_path / "cut" / "results.json").read_text())["variants"]["no_Ld"]
+    assert [(s["from_step"], s["to_step"]) for s in resumed["segments"]] == [(0, 2), (2, 4)]
+    for key in ("train_wall_seconds", "figure", "segments"):
+        whole.pop(key), resumed.pop(key)
+    assert resumed == whole and not (tmp_path / "cut" / "checkpoints").exists()
+    with pytest.raises(AssertionError, match="one variant a run"):
+        run_example("simple_maze.py", "--checkpoint-every", "2", "--variants", "crar", "no_Ld", "--output-dir", str(tmp_path))
 
 
 def test_simple_maze_aggregates_seeds(tmp_path, run_example):
