@@ -117,3 +117,20 @@ def test_sections_run_alone(tmp_path):
     assert "## 1. Gradient step" not in (tmp_path / "bench.md").read_text()
     refused = bench("--sections", "guard")
     assert refused.returncode != 0 and "guard needs gradient_step" in refused.stderr
+
+
+def test_layer_table_covers_every_layer_of_the_trunk(tmp_path):
+    output = tmp_path / "layers.md"
+    completed = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "layers.py"), "--batch", "2", "--repeats", "1", "--output", str(output)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    rows = [line for line in output.read_text().splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert len(rows) == 10  # pad, conv, tanh, pad, conv, pool, tanh, conv, pool, tanh
+    assert sum("Conv2d" in row for row in rows) == 3 and all(" ms" not in row for row in rows)
+    convs = [row.split(" | ")[6] for row in rows if "Conv2d" in row]  # GFLOP, counted: forward and backward
+    assert all(float(cell) > 0 for cell in convs)
