@@ -15,7 +15,6 @@ FLOPs of convolutions (``torch.utils.flop_counter``), the achieved GFLOP/s and t
 import argparse
 import shlex
 import sys
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from helpers import count_flops, fmt, machine_description, table
+from helpers import count_flops, fmt, machine_description, repeat, table
 from step import gemm_gflops
 
 from sb3_crar.allocator import keep_freed_memory
@@ -51,12 +50,7 @@ def best_ms(fn: Callable[[], object], repeats: int) -> float:
     :return: milliseconds
     """
     fn()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return 1000.0 * best
+    return 1000.0 * min(repeat(fn, repeats))
 
 
 def describe(module: th.nn.Module) -> str:
