@@ -80,6 +80,16 @@ def _is_real(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
+def _is_finite(value: Any) -> bool:
+    return _is_real(value) and math.isfinite(value)
+
+
+_DICT_OBSERVATIONS = (
+    "observation_space: CRAR supports Box (images or vectors) and Discrete observations, not Dict; flatten them with "
+    "gymnasium.wrappers.FlattenObservation (MlpPolicy) or keep only the image (CnnPolicy)"
+)
+
+
 class CRAR(OffPolicyAlgorithm):
     """
     Combined Reinforcement learning via Abstract Representations (CRAR).
@@ -187,31 +197,36 @@ class CRAR(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise=None,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            sde_support=False,
-            supported_action_spaces=None,  # checked below, with a clearer error
-            support_multi_env=True,
-        )
+        try:
+            super().__init__(
+                policy,
+                env,
+                learning_rate,
+                buffer_size,
+                learning_starts,
+                batch_size,
+                tau,
+                gamma,
+                train_freq,
+                gradient_steps,
+                action_noise=None,
+                replay_buffer_class=replay_buffer_class,
+                replay_buffer_kwargs=replay_buffer_kwargs,
+                optimize_memory_usage=optimize_memory_usage,
+                policy_kwargs=policy_kwargs,
+                stats_window_size=stats_window_size,
+                tensorboard_log=tensorboard_log,
+                verbose=verbose,
+                device=device,
+                seed=seed,
+                sde_support=False,
+                supported_action_spaces=None,  # checked below, with a clearer error
+                support_multi_env=True,
+            )
+        except ValueError as error:
+            if "MultiInputPolicy" in str(error):  # SB3's check of Dict observations names a policy CRAR lacks
+                raise ValueError(_DICT_OBSERVATIONS) from error
+            raise
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction
@@ -241,22 +256,44 @@ class CRAR(OffPolicyAlgorithm):
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
         if _init_setup_model:
-            self._validate(loss_weights)
             self._setup_model()
 
-    def _validate(self, loss_weights: dict[str, float] | None) -> None:
-        """Check the user's settings before anything is built; every error names the parameter."""
+    def _validate(self) -> None:
+        """
+        Check the user's settings before anything is built; every error names the parameter. Called by
+        ``_setup_model``, so on a new model and on one loaded with changed attributes (``CRAR.load(path, **kwargs)``).
+        """
+        if isinstance(self.observation_space, spaces.Dict):
+            raise ValueError(_DICT_OBSERVATIONS)
         if not isinstance(self.action_space, spaces.Discrete):
             raise TypeError(
                 f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {self.action_space}"
             )
+        if int(self.action_space.start) != 0:
+            raise ValueError(
+                f"action_space: actions must be numbered from 0 (Discrete(n, start=0)), got {self.action_space}; "
+                f"wrap the environment to shift its actions"
+            )
+        if "activation_fn" in self.policy_kwargs and self.policy_kwargs["activation_fn"] is not th.nn.Tanh:
+            raise ValueError(
+                f"policy_kwargs['activation_fn']: CRAR's networks use tanh throughout (the paper's appendix); only "
+                f"torch.nn.Tanh is accepted, got {self.policy_kwargs['activation_fn']!r}"
+            )
+        self.policy_kwargs.pop("activation_fn", None)  # nn.Tanh: what the networks use anyway
         n_actions = int(self.action_space.n)
         planning = self.policy_kwargs
         check_planning_tree(
             planning["planning_branching"], planning["planning_depth"], n_actions, planning["max_planning_nodes"]
         )
-        for name, minimum in (("buffer_size", 1), ("batch_size", 1), ("learning_starts", 0)):
-            value = getattr(self, name)
+        for name, minimum in (
+            ("buffer_size", 1),
+            ("batch_size", 1),
+            ("learning_starts", 0),
+            ("target_update_interval", 1),
+            ("lr_decay_interval", 1),
+            ("stats_window_size", 1),
+        ):
+            value = getattr(self, "_stats_window_size" if name == "stats_window_size" else name)
             if not _is_int(value) or value < minimum:
                 raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
         if not _is_int(self.gradient_steps) or not (self.gradient_steps >= 0 or self.gradient_steps == -1):
@@ -284,36 +321,44 @@ class CRAR(OffPolicyAlgorithm):
             )
         if not callable(self.learning_rate):
             self.learning_rate = float(self.learning_rate)  # SB3's schedule takes Python numbers, not NumPy scalars
-        unknown = set(loss_weights or {}) - set(DEFAULT_LOSS_WEIGHTS)
+        unknown = set(self.loss_weights) - set(DEFAULT_LOSS_WEIGHTS)
         if unknown:
             raise ValueError(
                 f"loss_weights: unknown terms {sorted(unknown)}; accepted terms are {sorted(DEFAULT_LOSS_WEIGHTS)}"
             )
-        negative = {k: w for k, w in self.loss_weights.items() if w < 0}
-        if negative:
-            raise ValueError(f"loss_weights: weights must be >= 0, got {negative}")
+        bad_weights = {k: w for k, w in self.loss_weights.items() if not _is_finite(w) or w < 0}
+        if bad_weights:
+            raise ValueError(f"loss_weights: weights must be finite numbers >= 0 (0: the term is off), got {bad_weights}")
         if self.loss_mode not in LOSS_MODES:
             raise ValueError(f"loss_mode: must be one of {LOSS_MODES}, got {self.loss_mode!r}")
-        if self.target_update_interval < 1:
-            raise ValueError(f"target_update_interval: must be >= 1 gradient step, got {self.target_update_interval}")
-        if self.lr_decay_interval < 1 or not 0 < self.lr_decay_factor <= 1:
-            raise ValueError(
-                f"lr_decay_factor/lr_decay_interval: need 0 < lr_decay_factor <= 1 and lr_decay_interval >= 1, "
-                f"got {self.lr_decay_factor} and {self.lr_decay_interval}"
-            )
-        if self.distance_constant <= 0:
-            raise ValueError(f"distance_constant: C_d must be > 0, got {self.distance_constant}")
+        if not _is_finite(self.lr_decay_factor) or not 0 < self.lr_decay_factor <= 1:
+            raise ValueError(f"lr_decay_factor: must be in (0, 1] (1: no decay), got {self.lr_decay_factor!r}")
+        if not _is_finite(self.distance_constant) or self.distance_constant <= 0:
+            raise ValueError(f"distance_constant: C_d must be a finite number > 0, got {self.distance_constant!r}")
         if self.interpretability_directions is not None:
-            directions = self.interpretability_directions
-            if not isinstance(directions, dict) or not directions:
-                raise ValueError("interpretability_directions: expected a non-empty dict {action: direction vector}")
-            lengths = {len(v) for v in directions.values()}
-            bad_actions = [a for a in directions if not 0 <= int(a) < n_actions]
-            if len(lengths) != 1 or 0 in lengths or bad_actions:
-                raise ValueError(
-                    f"interpretability_directions: keys must be actions in [0, {n_actions}) and values vectors of one "
-                    f"common length k >= 1, got {directions}"
-                )
+            self._validate_directions(n_actions)
+
+    def _validate_directions(self, n_actions: int) -> None:
+        """Check ``interpretability_directions``: ``{action: vector}``, one common length, finite and non-zero."""
+        directions = self.interpretability_directions
+        if not isinstance(directions, dict) or not directions:
+            raise ValueError("interpretability_directions: expected a non-empty dict {action: direction vector}")
+        try:
+            vectors = [np.asarray(v, dtype=np.float64) for v in directions.values()]
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"interpretability_directions: values must be vectors of numbers, got {directions}") from error
+        bad_actions = [a for a in directions if not _is_int(a) or not 0 <= a < n_actions]
+        lengths = {v.shape for v in vectors}
+        if bad_actions or len(lengths) != 1 or vectors[0].ndim != 1 or vectors[0].size == 0:
+            raise ValueError(
+                f"interpretability_directions: keys must be integer actions in [0, {n_actions}) and values vectors of "
+                f"one common length k >= 1, got {directions}"
+            )
+        if not all(np.isfinite(v).all() and np.abs(v).sum() > 0 for v in vectors):
+            raise ValueError(
+                f"interpretability_directions: each direction must be finite and non-zero (its cosine with the "
+                f"abstract-state change is the loss), got {directions}"
+            )
 
     def _validate_train_freq(self) -> None:
         """Check the user's ``train_freq`` (before SB3 converts it to a ``TrainFreq``)."""
@@ -328,6 +373,12 @@ class CRAR(OffPolicyAlgorithm):
             raise ValueError(f"train_freq: the 'episode' unit needs a single environment, got n_envs={self.n_envs}")
 
     def _setup_model(self) -> None:
+        update = self.__dict__.pop("_loss_weights_update", None)  # CRAR.load(path, loss_weights=...)
+        if update is not None:
+            if not isinstance(update, dict):
+                raise ValueError(f"loss_weights: expected a dict {{term: weight}}, got {update!r}")
+            self.loss_weights = {**self.loss_weights, **update}
+        self._validate()
         keep_freed_memory()
         self.policy_kwargs = {
             **self.policy_kwargs,
@@ -457,6 +508,8 @@ class CRAR(OffPolicyAlgorithm):
         :return: the loaded model
         """
         planning = {name: kwargs.pop(name) for name in PLANNING_DEFAULTS if name in kwargs}
+        if "loss_weights" in kwargs:  # updates the saved weights, as in the constructor (see _setup_model)
+            kwargs["_loss_weights_update"] = kwargs.pop("loss_weights")
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if planning:
             model.set_planning(**planning)

@@ -70,6 +70,8 @@ def resolve_branching(branching: int | list[int] | tuple[int, ...] | None, depth
         levels = [n_actions] + [int(branching)] * max(depth - 1, 0)
         values = [int(branching)]
     elif isinstance(branching, (list, tuple)):
+        if not all(isinstance(b, (int, np.integer)) and not isinstance(b, bool) for b in branching):
+            raise TypeError(f"planning_branching: a list must hold integers, one per tree level, got {branching!r}")
         values = [int(b) for b in branching]
         if len(values) < depth:
             raise ValueError(

@@ -333,6 +333,15 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
         else:
             out_shape = (latent_channels, *trunk_shape[1:])
             head = nn.Conv2d(trunk_shape[0], latent_channels, 1)
+            try:  # the structured reward, discount and Q heads reduce the abstract state further
+                _conv_output_shape(conv_stack(latent_channels, HEAD_CONVS), out_shape)
+            except RuntimeError as error:
+                raise ValueError(
+                    f"observation_space: images of shape {shape} give a {out_shape[1]}x{out_shape[2]} structured "
+                    f"abstract state (latent_channels={latent_channels}), too small for the structured heads' "
+                    f"convolutions and pooling (at least 2x2: images of at least 12x12 with the paper's encoder); "
+                    f"use a vector abstract state (latent_channels=None) or larger images"
+                ) from error
         super().__init__(observation_space, int(np.prod(out_shape)))
         self.latent_shape = out_shape
         self.latent_channels = latent_channels
@@ -697,6 +706,11 @@ class CRARPolicy(BasePolicy):
     ):
         if not isinstance(action_space, spaces.Discrete):
             raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
+        if int(action_space.start) != 0:
+            raise ValueError(
+                f"action_space: actions must be numbered from 0 (Discrete(n, start=0)), got {action_space}; "
+                f"wrap the environment to shift its actions"
+            )
         if latent_channels is not None and (not isinstance(latent_channels, (int, np.integer)) or latent_channels < 1):
             raise ValueError(
                 f"latent_channels: must be None (vector abstract state) or an integer >= 1, got {latent_channels!r}"

@@ -196,8 +196,11 @@ def test_crar_encoder_with_natures_strided_convolutions():
     assert strides == [(4, 4), (2, 2), (1, 1)] and encoder.features_dim == 8
     assert encoder.trunk[0].weight.is_contiguous(memory_format=th.channels_last)
     assert encoder(th.rand(2, 3, 40, 40)).shape == (2, 8)
-    structured = CRARCnnEncoder(space, latent_channels=3, convs="nature")
-    assert structured.latent_shape == (3, 1, 1)
+    # NatureCNN's trunk leaves 1x1 of a 40x40 image: too small for the structured heads (they need 2x2)
+    with pytest.raises(ValueError, match=r"1x1 structured abstract state \(latent_channels=3\)"):
+        CRARCnnEncoder(space, latent_channels=3, convs="nature")
+    structured = CRARCnnEncoder(spaces.Box(0, 255, (3, 84, 84), np.uint8), latent_channels=3, convs="nature")
+    assert structured.latent_shape == (3, 7, 7)
     # the paper's trunk is the default, unchanged
     default = CRARCnnEncoder(space)
     assert [type(m).__name__ for m in default.trunk][:3] == ["ZeroPad2d", "Conv2d", "Tanh"]

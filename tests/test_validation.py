@@ -5,6 +5,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
 
 from sb3_crar import CRAR
@@ -25,6 +26,70 @@ class ContinuousEnv(gym.Env):
 def test_continuous_action_space():
     with pytest.raises(TypeError, match="action_space.*Discrete"):
         CRAR("MlpPolicy", ContinuousEnv())
+
+
+class ShiftedActionsEnv(ContinuousEnv):
+    action_space = spaces.Discrete(3, start=1)
+
+
+class DictEnv(ContinuousEnv):
+    observation_space = spaces.Dict({"x": spaces.Box(-1, 1, (3,), np.float32)})
+    action_space = spaces.Discrete(2)
+
+
+def test_actions_not_numbered_from_zero_are_refused():
+    """``Discrete(3, start=1)`` used to build, then fail at the first gradient step (index out of bounds)."""
+    with pytest.raises(ValueError, match=r"action_space: actions must be numbered from 0.*start=1"):
+        CRAR("MlpPolicy", ShiftedActionsEnv())
+
+
+def test_dict_observations_are_refused_with_a_way_out():
+    """SB3's own message names ``MultiInputPolicy``, which CRAR does not have."""
+    with pytest.raises(ValueError, match="observation_space: .*not Dict.*FlattenObservation"):
+        CRAR("MlpPolicy", DictEnv())
+    from sb3_crar.policies import MlpPolicy
+
+    with pytest.raises(ValueError, match="observation_space: .*not Dict"):
+        CRAR(MlpPolicy, DictEnv())  # a policy class skips SB3's check
+
+
+def test_tanh_activation_is_accepted():
+    model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(activation_fn=th.nn.Tanh))
+    assert "activation_fn" not in model.policy_kwargs
+
+
+def test_branching_list_entries_must_be_integers():
+    with pytest.raises(TypeError, match="planning_branching: a list must hold integers"):
+        CRAR("MlpPolicy", "CartPole-v1", planning_depth=2, planning_branching=[2, 1.9])
+
+
+def test_structured_abstract_state_too_small_for_its_heads():
+    """A structured abstract state of 1x1 used to fail with torch's 'Output size is too small'."""
+
+    class SmallImages(ShiftedActionsEnv):
+        observation_space = spaces.Box(0, 255, (1, 10, 17), np.uint8)
+        action_space = spaces.Discrete(2)
+
+    with pytest.raises(ValueError, match=r"observation_space: images of shape \(1, 10, 17\).*latent_channels=2.*12x12"):
+        CRAR("CnnPolicy", SmallImages(), buffer_size=10, policy_kwargs=dict(latent_channels=2))
+    CRAR("CnnPolicy", SmallImages(), buffer_size=10)  # a vector abstract state fits
+
+
+def test_settings_given_to_load_are_checked(tmp_path):
+    """``CRAR.load(path, **kwargs)`` sets attributes: they are checked as the constructor's are."""
+    path = tmp_path / "model.zip"
+    CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, loss_weights={"mf": 0.5}).save(path)
+    for kwargs, name in (
+        (dict(batch_size=0), "batch_size"),
+        (dict(gamma=3.0), "gamma"),
+        (dict(target_update_interval=0), "target_update_interval"),
+        (dict(loss_weights={"bogus": 2.0}), "loss_weights"),
+    ):
+        with pytest.raises(ValueError, match=name):
+            CRAR.load(path, **kwargs)
+    loaded = CRAR.load(path, loss_weights={"reward": 0.25})  # updates the saved weights, as the constructor does
+    assert loaded.loss_weights["mf"] == 0.5 and loaded.loss_weights["reward"] == 0.25
+    assert set(loaded.loss_weights) == set(CRAR("MlpPolicy", "CartPole-v1", buffer_size=10).loss_weights)
 
 
 def test_branching_larger_than_the_action_count():
@@ -123,8 +188,25 @@ REFUSED = [
     ("max_planning_nodes", dict(max_planning_nodes=0)),
     ("max_planning_nodes", dict(max_planning_nodes=1.5)),
     ("target_update_interval", dict(target_update_interval=0)),
+    ("target_update_interval", dict(target_update_interval=2.5)),
+    ("target_update_interval", dict(target_update_interval="10")),
+    ("lr_decay_interval", dict(lr_decay_interval=0)),
+    ("lr_decay_interval", dict(lr_decay_interval=1.5)),
     ("lr_decay_factor", dict(lr_decay_factor=1.5)),
+    ("lr_decay_factor", dict(lr_decay_factor=float("nan"))),
     ("distance_constant", dict(distance_constant=0.0)),
+    ("distance_constant", dict(distance_constant=float("nan"))),
+    ("distance_constant", dict(distance_constant="5")),
+    ("stats_window_size", dict(stats_window_size=0)),
+    ("loss_weights", dict(loss_weights={"mf": float("nan")})),
+    ("loss_weights", dict(loss_weights={"reward": float("inf")})),
+    ("loss_weights", dict(loss_weights={"mf": "1"})),
+    ("interpretability_directions", dict(interpretability_directions={True: [1.0]})),
+    ("interpretability_directions", dict(interpretability_directions={0.5: [1.0]})),
+    ("interpretability_directions", dict(interpretability_directions={0: [float("nan")]})),
+    ("interpretability_directions", dict(interpretability_directions={0: [0.0, 0.0]})),
+    ("interpretability_directions", dict(interpretability_directions={0: ["a"]})),
+    ("activation_fn", dict(policy_kwargs=dict(activation_fn=th.nn.ReLU))),
 ]
 
 
