@@ -258,10 +258,13 @@ class CRAR(OffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
-    def _validate(self) -> None:
+    def _validate(self, loading: bool = False) -> None:
         """
         Check the user's settings before anything is built; every error names the parameter. Called by
         ``_setup_model``, so on a new model and on one loaded with changed attributes (``CRAR.load(path, **kwargs)``).
+
+        :param loading: the model is being loaded; a learning rate of 0 is then accepted (rl_zoo3's ``enjoy``
+            loads models with ``custom_objects={"learning_rate": 0.0, ...}``: not to be trained)
         """
         if isinstance(self.observation_space, spaces.Dict):
             raise ValueError(_DICT_OBSERVATIONS)
@@ -314,13 +317,14 @@ class CRAR(OffPolicyAlgorithm):
                 raise ValueError(f"{name}: must be in {'(' if low_open else '['}{low}, {high}], got {value!r}")
         if self.max_grad_norm is not None and (not _is_real(self.max_grad_norm) or not self.max_grad_norm > 0):
             raise ValueError(f"max_grad_norm: must be None (no clipping) or > 0, got {self.max_grad_norm!r}")
-        if not callable(self.learning_rate) and (not _is_real(self.learning_rate) or not 0 < self.learning_rate < math.inf):
-            raise ValueError(
-                f"learning_rate: must be a finite float > 0 or a schedule (a function of the progress remaining), "
-                f"got {self.learning_rate!r}"
-            )
         if not callable(self.learning_rate):
-            self.learning_rate = float(self.learning_rate)  # SB3's schedule takes Python numbers, not NumPy scalars
+            lr = self.learning_rate
+            if not _is_finite(lr) or lr < 0 or (lr == 0 and not loading):
+                raise ValueError(
+                    f"learning_rate: must be a finite float > 0 or a schedule (a function of the progress remaining), "
+                    f"got {lr!r}"
+                )
+            self.learning_rate = float(lr)  # SB3's schedule takes Python numbers, not NumPy scalars
         unknown = set(self.loss_weights) - set(DEFAULT_LOSS_WEIGHTS)
         if unknown:
             raise ValueError(
@@ -373,12 +377,13 @@ class CRAR(OffPolicyAlgorithm):
             raise ValueError(f"train_freq: the 'episode' unit needs a single environment, got n_envs={self.n_envs}")
 
     def _setup_model(self) -> None:
+        loading = self.__dict__.pop("_loading", False)  # set by CRAR.load
         update = self.__dict__.pop("_loss_weights_update", None)  # CRAR.load(path, loss_weights=...)
         if update is not None:
             if not isinstance(update, dict):
                 raise ValueError(f"loss_weights: expected a dict {{term: weight}}, got {update!r}")
             self.loss_weights = {**self.loss_weights, **update}
-        self._validate()
+        self._validate(loading)
         keep_freed_memory()
         self.policy_kwargs = {
             **self.policy_kwargs,
@@ -510,6 +515,7 @@ class CRAR(OffPolicyAlgorithm):
         planning = {name: kwargs.pop(name) for name in PLANNING_DEFAULTS if name in kwargs}
         if "loss_weights" in kwargs:  # updates the saved weights, as in the constructor (see _setup_model)
             kwargs["_loss_weights_update"] = kwargs.pop("loss_weights")
+        kwargs["_loading"] = True
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if planning:
             model.set_planning(**planning)

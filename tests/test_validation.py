@@ -87,6 +87,7 @@ def test_settings_given_to_load_are_checked(tmp_path):
     ):
         with pytest.raises(ValueError, match=name):
             CRAR.load(path, **kwargs)
+    CRAR.load(path, custom_objects={"learning_rate": 0.0})  # how rl_zoo3's enjoy loads a model: accepted
     loaded = CRAR.load(path, loss_weights={"reward": 0.25})  # updates the saved weights, as the constructor does
     assert loaded.loss_weights["mf"] == 0.5 and loaded.loss_weights["reward"] == 0.25
     assert set(loaded.loss_weights) == set(CRAR("MlpPolicy", "CartPole-v1", buffer_size=10).loss_weights)
