@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_crar import losses
 from sb3_crar.allocator import keep_freed_memory
 from sb3_crar.planning import MAX_PLANNING_NODES, check_planning_tree
-from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy
+from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy, check_action_space
 
 SelfCRAR = TypeVar("SelfCRAR", bound="CRAR")
 
@@ -268,22 +268,14 @@ class CRAR(OffPolicyAlgorithm):
         """
         if isinstance(self.observation_space, spaces.Dict):
             raise ValueError(_DICT_OBSERVATIONS)
-        if not isinstance(self.action_space, spaces.Discrete):
-            raise TypeError(
-                f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {self.action_space}"
-            )
-        if int(self.action_space.start) != 0:
-            raise ValueError(
-                f"action_space: actions must be numbered from 0 (Discrete(n, start=0)), got {self.action_space}; "
-                f"wrap the environment to shift its actions"
-            )
+        check_action_space(self.action_space)
         if "activation_fn" in self.policy_kwargs and self.policy_kwargs["activation_fn"] is not th.nn.Tanh:
             raise ValueError(
                 f"policy_kwargs['activation_fn']: CRAR's networks use tanh throughout (the paper's appendix); only "
                 f"torch.nn.Tanh is accepted, got {self.policy_kwargs['activation_fn']!r}"
             )
         self.policy_kwargs.pop("activation_fn", None)  # nn.Tanh: what the networks use anyway
-        n_actions = int(self.action_space.n)
+        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
         planning = self.policy_kwargs
         check_planning_tree(
             planning["planning_branching"], planning["planning_depth"], n_actions, planning["max_planning_nodes"]

@@ -200,6 +200,21 @@ HEAD_CONVS: list[ConvSpec] = [(16, 2), (32, 3), "pool2", (16, 2), (4, 1)]
 TRANSITION_CONVS: list[ConvSpec] = [(16, 1), (32, 2), (64, 3), (32, 2), (16, 1)]
 
 
+def check_action_space(action_space: spaces.Space) -> None:
+    """
+    Refuse an action space CRAR cannot act in: anything but ``Discrete``, or one not numbered from 0.
+
+    :param action_space: the environment's action space
+    """
+    if not isinstance(action_space, spaces.Discrete):
+        raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
+    if int(action_space.start) != 0:
+        raise ValueError(
+            f"action_space: actions must be numbered from 0 (Discrete(n, start=0)), got {action_space}; "
+            f"wrap the environment to shift its actions"
+        )
+
+
 def _conv_output_shape(net: nn.Module, shape: tuple[int, ...]) -> tuple[int, ...]:
     with th.no_grad():
         return tuple(net(th.zeros(1, *shape)).shape[1:])
@@ -704,13 +719,7 @@ class CRARPolicy(BasePolicy):
         decoder: bool = False,
         max_planning_nodes: int = MAX_PLANNING_NODES,
     ):
-        if not isinstance(action_space, spaces.Discrete):
-            raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
-        if int(action_space.start) != 0:
-            raise ValueError(
-                f"action_space: actions must be numbered from 0 (Discrete(n, start=0)), got {action_space}; "
-                f"wrap the environment to shift its actions"
-            )
+        check_action_space(action_space)
         if latent_channels is not None and (not isinstance(latent_channels, (int, np.integer)) or latent_channels < 1):
             raise ValueError(
                 f"latent_channels: must be None (vector abstract state) or an integer >= 1, got {latent_channels!r}"
