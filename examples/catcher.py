@@ -12,12 +12,23 @@ figures beside it: ``<name>_representation.png``, the 3-D abstract state of ever
 
     python examples/catcher.py            # 50k steps, the paper's setting
     python examples/catcher.py --quick    # a minutes-long run
+
+The result file also holds, per true factor of the 200 states (ball row, ball side, paddle column), how linearly it
+can be read from the abstract state (``sb3_crar.metrics.linear_r2``: the paper's Fig. 6 shows the 3-D abstract state
+separating them), and each loss term's mean over the first and the last 10 logged intervals (Fig. 5). Several seeds
+go to one folder as ``<folder>/runs/crar_seed<k>.json``; ``--aggregate <folder>`` then writes, over the seeds present,
+the mean and IQM of each measure with 95 % stratified-bootstrap intervals (rliable) to ``summary.json`` and
+``summary.md``, and the catch rate against steps with its band to ``catch_rate.png``::
+
+    python examples/catcher.py --timesteps 15000 --eval-freq 2500 --seed K --output results/catcher_15k/runs/crar_seedK.json
+    python examples/catcher.py --aggregate results/catcher_15k
 """
 
 import argparse
 import csv
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from common import TEST_SEED, add_common_arguments, apply_quick, make_model, run_metadata, set_threads, write_json
@@ -28,6 +39,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_crar import CRAR
+from sb3_crar.metrics import encode_observations, linear_r2
 from sb3_crar.paper import CATCHER
 from sb3_crar.plotting import new_figure, save_abstract_state_figure, save_figure
 
@@ -35,6 +47,18 @@ from sb3_crar.plotting import new_figure, save_abstract_state_figure, save_figur
 FINAL_EVAL_SEED = 12345
 #: The ``--quick`` run.
 QUICK = dict(timesteps=3000, eval_freq=1000)
+#: The true factors of a catcher state, in the order of ``enumerate_states`` (the ball's column is 0 or 9: its side).
+FACTORS = ("ball_row", "ball_side", "paddle_col")
+#: Logged intervals averaged at each end of training by :func:`loss_ends`.
+LOSS_WINDOW = 10
+#: What ``--aggregate`` reports: result key -> words.
+MEASURES = {
+    "catch_rate_d0": "greedy (D = 0) catch rate",
+    "catch_rate_d1": "planning (D = 1) catch rate",
+    **{f"r2_{name}": f"R² of {name.replace('_', ' ')}" for name in FACTORS},
+    "losses_fallen": "share of loss terms that fell",
+    "total_loss_ratio": "total loss, last / first",
+}
 
 
 def catch_rate(model: CRAR, n_episodes: int, depth: int, seed: int) -> float:
@@ -82,6 +106,39 @@ class CatchRateCallback(BaseCallback):
         return True
 
 
+def read_losses(progress_csv: Path) -> dict[str, np.ndarray]:
+    """
+    Every logged loss term (``train/*_loss``) and the total (``train/loss``) of a run, against environment steps.
+
+    :param progress_csv: the run's ``progress.csv`` (SB3's CSV logger)
+    :return: term (without ``train/``) -> ``(n_logged, 2)`` array of (environment step, value)
+    """
+    with open(progress_csv, newline="") as file:
+        rows = list(csv.DictReader(file))
+    columns = sorted(c for c in rows[0] if c.startswith("train/") and c.endswith("loss")) if rows else []
+    losses = {}
+    for column in columns:
+        points = np.array([(float(r["time/total_timesteps"]), float(r[column])) for r in rows if r.get(column)])
+        if len(points):
+            losses[column.removeprefix("train/")] = points
+    return losses
+
+
+def loss_ends(losses: dict[str, np.ndarray], window: int = LOSS_WINDOW) -> dict[str, dict[str, float]]:
+    """
+    Each loss term's mean over the first and over the last ``window`` logged intervals (the numbers behind "all
+    losses fall together", the paper's Fig. 5).
+
+    :param losses: from :func:`read_losses`
+    :param window: logged intervals averaged at each end
+    :return: term -> ``{"first": ..., "last": ...}``
+    """
+    return {
+        term: {"first": float(points[:window, 1].mean()), "last": float(points[-window:, 1].mean())}
+        for term, points in losses.items()
+    }
+
+
 def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
     """
     Every logged loss term (``train/*_loss``) and the total against environment steps, symlog scale (the paper's Fig. 5).
@@ -91,16 +148,10 @@ def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
     :param title: the figure's title
     :return: ``path``
     """
-    with open(progress_csv, newline="") as file:
-        rows = list(csv.DictReader(file))
-    columns = sorted(c for c in rows[0] if c.startswith("train/") and c.endswith("loss"))
     fig = new_figure(figsize=(7, 4.5))
     ax = fig.subplots()
-    for column in columns:
-        points = np.array([(float(r["time/total_timesteps"]), float(r[column])) for r in rows if r.get(column)])
-        if len(points) == 0:
-            continue
-        label = "total (weighted sum)" if column == "train/loss" else column.removeprefix("train/")
+    for term, points in read_losses(progress_csv).items():
+        label = "total (weighted sum)" if term == "loss" else term
         ax.plot(points[:, 0], points[:, 1], label=label, lw=1)
     ax.set_yscale("symlog", linthresh=1e-4)  # log scale that still shows the exact zeros of L_d2
     ax.set_xlabel("environment steps (= gradient steps)")
@@ -111,8 +162,109 @@ def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
     return save_figure(fig, path)
 
 
+def run_measures(run: dict[str, Any]) -> dict[str, float]:
+    """
+    The measures of one run file that ``--aggregate`` reports (:data:`MEASURES`).
+
+    :param run: a result file of this script
+    :return: measure -> value
+    """
+    terms = {term: ends for term, ends in run["losses"].items() if term != "loss"}
+    fallen = [ends["last"] < ends["first"] or ends["last"] == ends["first"] == 0.0 for ends in terms.values()]
+    total = run["losses"]["loss"]
+    return {
+        "catch_rate_d0": run["catch_rate_d0"],
+        "catch_rate_d1": run["catch_rate_d1"],
+        **{f"r2_{name}": run["linear_r2"][name] for name in FACTORS},
+        "losses_fallen": float(np.mean(fallen)),
+        "total_loss_ratio": total["last"] / total["first"],
+    }
+
+
+def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """
+    Statistics over the seeds present in ``<folder>/runs/``: the mean and IQM of each measure with their 95 %
+    stratified-bootstrap intervals (rliable), and the catch rate at each evaluation with its band
+    (``aggregate.mean_band``, at the evaluations every run has).
+
+    :param folder: the experiment's folder
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstrap
+    :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``catch_rate.png``)
+    """
+    from aggregate import experiment_runs, interval_estimates, mean_band, measures_table
+
+    runs = experiment_runs(folder, "catcher")
+    lengths = {(int(run["timesteps"]), run["loss_mode"], bool(run["stop_gradient_next"])) for run in runs}
+    if len(lengths) != 1:
+        raise SystemExit(f"--aggregate: the runs differ in (timesteps, loss_mode, stop_gradient_next): {sorted(lengths)}")
+    values = [run_measures(run) for run in runs]
+    steps = sorted(set.intersection(*({entry["timestep"] for entry in run["history"]} for run in runs)))
+    curves = {}
+    for depth in (0, 1):
+        key = f"catch_rate_d{depth}"
+        table = np.array([[e[key] for e in run["history"] if e["timestep"] in steps] for run in runs])
+        curves[key] = mean_band(table, reps, seed) if steps else {"mean": [], "ci": []}
+    summary: dict[str, Any] = {
+        "seeds": [int(run["seed"]) for run in runs],
+        "timesteps": runs[0]["timesteps"],
+        "runs": [{"file": run["file"], "argv": run["argv"], "commit": run["commit"]} for run in runs],
+        "measures": {m: interval_estimates([v[m] for v in values], reps, seed) for m in MEASURES},
+        "curves": {"timesteps": steps, **curves},
+    }
+    lines = [
+        f"Catcher, seeds {summary['seeds']}, {summary['timesteps']} steps: mean and IQM over seeds with 95 % "
+        "stratified-bootstrap intervals (rliable).",
+        "",
+        *measures_table({"CRAR": summary["measures"]}, MEASURES, "agent", digits=3),
+        "",
+        "Per seed:",
+        "",
+        "| seed | " + " | ".join(MEASURES.values()) + " |",
+        "|---|" + "---:|" * len(MEASURES),
+        *(
+            f"| {s} | " + " | ".join(f"{v[m]:.3f}" for m in MEASURES) + " |"
+            for s, v in zip(summary["seeds"], values, strict=True)
+        ),
+        "",
+    ]
+    summary["markdown"] = "\n".join(lines)
+    write_json(folder / "summary.json", summary)
+    (folder / "summary.md").write_text(summary["markdown"])
+    if steps:
+        plot_catch_rate(summary, folder / "catch_rate.png")
+    return summary
+
+
+def plot_catch_rate(summary: dict[str, Any], path: Path) -> Path:
+    """
+    The catch rate (50 episodes an evaluation) against environment steps: D = 0 and D = 1, the mean over seeds with
+    its 95 % band.
+
+    :param summary: from :func:`aggregate_runs`
+    :param path: the PNG
+    :return: the path
+    """
+    fig = new_figure(figsize=(6, 4))
+    ax = fig.subplots()
+    steps = np.array(summary["curves"]["timesteps"])
+    for depth in (0, 1):
+        curve = summary["curves"][f"catch_rate_d{depth}"]
+        ci = np.array(curve["ci"])
+        (line,) = ax.plot(steps, curve["mean"], marker="o", label=f"D = {depth}")
+        ax.fill_between(steps, ci[:, 0], ci[:, 1], color=line.get_color(), alpha=0.2)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("environment steps (= gradient steps)")
+    ax.set_ylabel("catch rate")
+    ax.set_title(f"catcher, {len(summary['seeds'])} seeds (mean, 95% CI)")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--aggregate", type=Path, default=None, help="only aggregate the run files in this folder")
     parser.add_argument("--timesteps", type=int, default=CATCHER.run["timesteps"], help="environment steps (= gradient steps)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--loss-mode", choices=["sum", "separate"], default="sum")
@@ -125,6 +277,9 @@ def main() -> None:
     parser.add_argument("--tensorboard-log", default="runs/catcher")
     parser.add_argument("--output", default=None, help="results JSON (default: results/catcher[_quick].json)")
     args = parser.parse_args()
+    if args.aggregate is not None:
+        print(aggregate_runs(args.aggregate)["markdown"])
+        return
     apply_quick(args, QUICK)
     if args.output is None:
         args.output = "results/catcher_quick.json" if args.quick else "results/catcher.json"
@@ -154,6 +309,8 @@ def main() -> None:
     assert isinstance(env, DummyVecEnv)
     observations, states = env.envs[0].unwrapped.enumerate_states()  # type: ignore[attr-defined]
     labels = ["ball left" if col == 0 else "ball right" for col in states[:, 1]]
+    factors = np.stack([states[:, 0], states[:, 1] > 0, states[:, 2]], axis=1)
+    r2 = dict(zip(FACTORS, linear_r2(encode_observations(model.policy, observations), factors), strict=True))
     figures = {
         "representation": str(
             save_abstract_state_figure(
@@ -174,6 +331,7 @@ def main() -> None:
     }
     result = {
         **meta,
+        "experiment": "catcher",
         "seed": args.seed,
         "timesteps": args.timesteps,
         "gradient_steps": model._n_updates,
@@ -182,12 +340,15 @@ def main() -> None:
         "eval_episodes": args.eval_episodes,
         **final,
         "history": [{"timestep": t, "catch_rate_d0": a, "catch_rate_d1": b} for t, a, b in history],
+        "linear_r2": r2,
+        "losses": loss_ends(read_losses(log_dir / "progress.csv")),
         "train_wall_seconds": round(train_seconds, 1),
         "figures": figures,
     }
     write_json(Path(args.output), result)
     print(f"greedy (D=0) catch rate over {args.eval_episodes} episodes: {final['catch_rate_d0']:.3f}")
     print(f"planning (D=1) catch rate over {args.eval_episodes} episodes: {final['catch_rate_d1']:.3f}")
+    print("R² of an affine fit from the abstract state: " + ", ".join(f"{k} {v:.3f}" for k, v in r2.items()))
     print(f"training wall time: {train_seconds:.0f} s for {args.timesteps} steps; results in {args.output}")
 
 

@@ -1,5 +1,6 @@
 """
-Representation metrics: how well the abstract states keep the layout of the true states.
+Representation metrics: how well the abstract states keep the layout of the true states, and how readable
+the true factors are from them.
 
 They work on any environment that can enumerate its true states (e.g. ``env.unwrapped.enumerate_states()`` of the
 CRAR environments): the caller passes the observations and the true coordinates, these functions do the rest.
@@ -84,3 +85,23 @@ def spread(abstract_states: np.ndarray) -> float:
     """
     x = np.asarray(abstract_states, float)
     return float(np.mean((x.max(axis=0) - x.min(axis=0)) / 2.0))
+
+
+def linear_r2(abstract_states: np.ndarray, factors: np.ndarray) -> list[float]:
+    """
+    How linearly each true factor can be read from the abstract states: for each column of ``factors``, the
+    coefficient of determination R² of its least-squares fit by an affine function of the abstract state (1: the
+    factor is an exact affine function of it, 0: it explains none of the factor's variance). A factor that does not
+    vary gets 0.
+
+    :param abstract_states: ``(N, n_features)``
+    :param factors: true factors, ``(N, k)`` (e.g. ball row, ball side and paddle column of the catcher)
+    :return: the R² of each factor, in [0, 1]
+    """
+    x = np.asarray(abstract_states, float)
+    y = np.asarray(factors, float).reshape(len(x), -1)
+    design = np.hstack([x, np.ones((len(x), 1))])
+    coefficients, *_ = np.linalg.lstsq(design, y, rcond=None)
+    residual = ((y - design @ coefficients) ** 2).sum(axis=0)
+    total = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
+    return [float(max(0.0, 1.0 - r / t)) if t > 0 else 0.0 for r, t in zip(residual, total, strict=True)]

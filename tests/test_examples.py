@@ -160,6 +160,26 @@ def test_catcher_writes_catch_rates_and_figures(tmp_path, run_example):
     for figure in results["figures"].values():
         assert Path(figure).stat().st_size > 0
     assert (tmp_path / "runs" / "catcher" / "progress.csv").exists()
+    assert set(results["linear_r2"]) == {"ball_row", "ball_side", "paddle_col"}
+    assert all(0.0 <= r2 <= 1.0 for r2 in results["linear_r2"].values())
+    assert "loss" in results["losses"] and all(set(ends) == {"first", "last"} for ends in results["losses"].values())
+
+
+def test_catcher_aggregates_the_seeds_present(tmp_path, run_example):
+    for seed in (0, 1):
+        run_example(
+            "catcher.py",
+            *("--timesteps", "120", "--eval-freq", "60", "--eval-episodes", "2", "--threads", "1", "--seed", str(seed)),
+            *("--output", str(tmp_path / "runs" / f"crar_seed{seed}.json"), "--tensorboard-log", str(tmp_path / "tb")),
+        )
+    printed = run_example("catcher.py", "--aggregate", str(tmp_path)).stdout
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["seeds"] == [0, 1] and summary["curves"]["timesteps"] == [60, 120]
+    runs = [json.loads((tmp_path / "runs" / f"crar_seed{seed}.json").read_text()) for seed in (0, 1)]
+    rates = [run["catch_rate_d0"] for run in runs]
+    assert summary["measures"]["catch_rate_d0"]["values"] == rates
+    assert summary["measures"]["catch_rate_d0"]["mean"] == pytest.approx(sum(rates) / 2)
+    assert (tmp_path / "catch_rate.png").stat().st_size > 0 and "greedy (D = 0) catch rate" in printed
 
 
 def test_key_maze_diagnostics_reads_the_saved_agents(tmp_path, run_example):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sb3_crar.metrics import spread, transition_accuracy, trustworthiness
+from sb3_crar.metrics import linear_r2, spread, transition_accuracy, trustworthiness
 
 GRID = np.array([(r, c) for r in range(6) for c in range(6)], dtype=float)
 
@@ -27,3 +27,15 @@ def test_transition_accuracy():
     # nearest candidates: 1, 0, 2
     assert transition_accuracy(predicted, candidates, np.array([1, 0, 2])) == 1.0
     assert transition_accuracy(predicted, candidates, np.array([1, 1, 1])) == pytest.approx(1 / 3)
+
+
+def test_linear_r2_reads_affine_factors_and_rejects_unrelated_ones():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(200, 3))
+    affine = 2.0 * x[:, 0] - x[:, 2] + 0.5
+    unrelated = rng.normal(size=200)
+    r2 = linear_r2(x, np.stack([affine, unrelated, np.ones(200)], axis=1))
+    assert r2[0] == pytest.approx(1.0)
+    assert r2[1] < 0.05  # about 3 / 200 by chance
+    assert r2[2] == 0.0  # a constant factor
+    assert linear_r2(x, x[:, 1] ** 2)[0] < 0.1  # not an affine function
