@@ -20,7 +20,8 @@ go to one folder as ``<folder>/runs/crar_seed<k>.json``; ``--aggregate <folder>`
 the mean and IQM of each measure with 95 % stratified-bootstrap intervals (rliable) to ``summary.json`` and
 ``summary.md``, and the catch rate against steps with its band to ``catch_rate.png``::
 
-    python examples/catcher.py --timesteps 15000 --eval-freq 2500 --seed K --output results/catcher_15k/runs/crar_seedK.json
+    python examples/catcher.py --timesteps 15000 --eval-freq 2500 --threads 1 --seed K \
+        --output results/catcher_15k/runs/crar_seedK.json
     python examples/catcher.py --aggregate results/catcher_15k
 """
 
