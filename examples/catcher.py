@@ -14,11 +14,12 @@ figures beside it: ``<name>_representation.png``, the 3-D abstract state of ever
     python examples/catcher.py --quick    # a minutes-long run
 
 The result file also holds, per true factor of the 200 states (ball row, ball side, paddle column), how linearly it
-can be read from the abstract state (``sb3_crar.metrics.linear_r2``: the paper's Fig. 6 shows the 3-D abstract state
-separating them), and each loss term's mean over the first and the last 10 logged intervals (Fig. 5). Several seeds
-go to one folder as ``<folder>/runs/crar_seed<k>.json``; ``--aggregate <folder>`` then writes, over the seeds present,
-the mean and IQM of each measure with 95 % stratified-bootstrap intervals (rliable) to ``summary.json`` and
-``summary.md``, and the catch rate against steps with its band to ``catch_rate.png``::
+can be read from the abstract state, by an affine fit (``sb3_crar.metrics.linear_r2``) and by any smooth function
+(``sb3_crar.metrics.neighbour_r2``, leave-one-out 5-nearest-neighbour regression; the paper's Fig. 6 shows the 3-D
+abstract state separating them), and each loss term's mean over the first and the last 10 logged intervals (Fig. 5).
+Several seeds go to one folder as ``<folder>/runs/crar_seed<k>.json``; ``--aggregate <folder>`` then writes, over
+the seeds present, the mean and IQM of each measure with 95 % stratified-bootstrap intervals (rliable) to
+``summary.json`` and ``summary.md``, and the catch rate against steps with its band to ``catch_rate.png``::
 
     python examples/catcher.py --timesteps 15000 --eval-freq 2500 --threads 1 --seed K \
         --output results/catcher_15k/runs/crar_seedK.json
@@ -40,7 +41,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_crar import CRAR
-from sb3_crar.metrics import encode_observations, linear_r2
+from sb3_crar.metrics import encode_observations, linear_r2, neighbour_r2
 from sb3_crar.paper import CATCHER
 from sb3_crar.plotting import new_figure, save_abstract_state_figure, save_figure
 
@@ -57,6 +58,7 @@ MEASURES = {
     "catch_rate_d0": "greedy (D = 0) catch rate",
     "catch_rate_d1": "planning (D = 1) catch rate",
     **{f"r2_{name}": f"R² of {name.replace('_', ' ')}" for name in FACTORS},
+    **{f"nn_r2_{name}": f"5-NN R² of {name.replace('_', ' ')}" for name in FACTORS},
     "losses_fallen": "share of loss terms that fell",
     "total_loss_ratio": "total loss, last / first",
 }
@@ -177,6 +179,7 @@ def run_measures(run: dict[str, Any]) -> dict[str, float]:
         "catch_rate_d0": run["catch_rate_d0"],
         "catch_rate_d1": run["catch_rate_d1"],
         **{f"r2_{name}": run["linear_r2"][name] for name in FACTORS},
+        **{f"nn_r2_{name}": run["neighbour_r2"][name] for name in FACTORS},
         "losses_fallen": float(np.mean(fallen)),
         "total_loss_ratio": total["last"] / total["first"],
     }
@@ -311,7 +314,9 @@ def main() -> None:
     observations, states = env.envs[0].unwrapped.enumerate_states()  # type: ignore[attr-defined]
     labels = ["ball left" if col == 0 else "ball right" for col in states[:, 1]]
     factors = np.stack([states[:, 0], states[:, 1] > 0, states[:, 2]], axis=1)
-    r2 = dict(zip(FACTORS, linear_r2(encode_observations(model.policy, observations), factors), strict=True))
+    abstract_states = encode_observations(model.policy, observations)
+    r2 = dict(zip(FACTORS, linear_r2(abstract_states, factors), strict=True))
+    nn_r2 = dict(zip(FACTORS, neighbour_r2(abstract_states, factors), strict=True))
     figures = {
         "representation": str(
             save_abstract_state_figure(
@@ -342,6 +347,7 @@ def main() -> None:
         **final,
         "history": [{"timestep": t, "catch_rate_d0": a, "catch_rate_d1": b} for t, a, b in history],
         "linear_r2": r2,
+        "neighbour_r2": nn_r2,
         "losses": loss_ends(read_losses(log_dir / "progress.csv")),
         "train_wall_seconds": round(train_seconds, 1),
         "figures": figures,
@@ -350,6 +356,7 @@ def main() -> None:
     print(f"greedy (D=0) catch rate over {args.eval_episodes} episodes: {final['catch_rate_d0']:.3f}")
     print(f"planning (D=1) catch rate over {args.eval_episodes} episodes: {final['catch_rate_d1']:.3f}")
     print("R² of an affine fit from the abstract state: " + ", ".join(f"{k} {v:.3f}" for k, v in r2.items()))
+    print("R² of 5-nearest-neighbour regression: " + ", ".join(f"{k} {v:.3f}" for k, v in nn_r2.items()))
     print(f"training wall time: {train_seconds:.0f} s for {args.timesteps} steps; results in {args.output}")
 
 

@@ -105,3 +105,30 @@ def linear_r2(abstract_states: np.ndarray, factors: np.ndarray) -> list[float]:
     residual = ((y - design @ coefficients) ** 2).sum(axis=0)
     total = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
     return [float(max(0.0, 1.0 - r / t)) if t > 0 else 0.0 for r, t in zip(residual, total, strict=True)]
+
+
+def neighbour_r2(abstract_states: np.ndarray, factors: np.ndarray, n_neighbors: int = 5) -> list[float]:
+    """
+    How well each true factor can be read from the abstract states by any smooth function, not only an affine one:
+    for each column of ``factors``, the R² of its leave-one-out k-nearest-neighbour regression (each state's factor
+    predicted by the mean over its ``n_neighbors`` nearest other states in the abstract space, L2). 1: states that
+    are close in the abstract space share the factor; 0 (or below, clipped to 0): the neighbours predict it no
+    better than its mean. A factor that does not vary gets 0. States with equal abstract states (a collapsed
+    representation) are ordered by index among their neighbours.
+
+    :param abstract_states: ``(N, n_features)``
+    :param factors: true factors, ``(N, k)``
+    :param n_neighbors: neighbours averaged per state, in [1, N - 1]
+    :return: the R² of each factor, in [0, 1]
+    """
+    x = np.asarray(abstract_states, float)
+    y = np.asarray(factors, float).reshape(len(x), -1)
+    if not 1 <= n_neighbors <= len(x) - 1:
+        raise ValueError(f"n_neighbors must be in [1, {len(x) - 1}] (the number of states minus one), got {n_neighbors}")
+    distances = ((x[:, None, :] - x[None, :, :]) ** 2).sum(axis=2)
+    np.fill_diagonal(distances, np.inf)
+    neighbours = np.argsort(distances, axis=1, kind="stable")[:, :n_neighbors]
+    predicted = y[neighbours].mean(axis=1)
+    residual = ((y - predicted) ** 2).sum(axis=0)
+    total = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
+    return [float(max(0.0, 1.0 - r / t)) if t > 0 else 0.0 for r, t in zip(residual, total, strict=True)]

@@ -160,8 +160,9 @@ def test_catcher_writes_catch_rates_and_figures(tmp_path, run_example):
     for figure in results["figures"].values():
         assert Path(figure).stat().st_size > 0
     assert (tmp_path / "runs" / "catcher" / "progress.csv").exists()
-    assert set(results["linear_r2"]) == {"ball_row", "ball_side", "paddle_col"}
-    assert all(0.0 <= r2 <= 1.0 for r2 in results["linear_r2"].values())
+    for measure in ("linear_r2", "neighbour_r2"):
+        assert set(results[measure]) == {"ball_row", "ball_side", "paddle_col"}
+        assert all(0.0 <= r2 <= 1.0 for r2 in results[measure].values())
     assert "loss" in results["losses"] and all(set(ends) == {"first", "last"} for ends in results["losses"].values())
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sb3_crar.metrics import linear_r2, spread, transition_accuracy, trustworthiness
+from sb3_crar.metrics import linear_r2, neighbour_r2, spread, transition_accuracy, trustworthiness
 
 GRID = np.array([(r, c) for r in range(6) for c in range(6)], dtype=float)
 
@@ -39,3 +39,25 @@ def test_linear_r2_reads_affine_factors_and_rejects_unrelated_ones():
     assert r2[1] < 0.05  # about 3 / 200 by chance
     assert r2[2] == 0.0  # a constant factor
     assert linear_r2(x, x[:, 1] ** 2)[0] < 0.1  # not an affine function
+
+
+def test_neighbour_r2_reads_folded_factors_that_an_affine_fit_misses():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, size=(300, 3))
+    folded = np.abs(x[:, 0])  # a fold: no affine direction of x holds it
+    unrelated = rng.normal(size=300)
+    factors = np.stack([folded, unrelated, np.ones(300)], axis=1)
+    r2 = neighbour_r2(x, factors)
+    assert linear_r2(x, factors)[0] < 0.05
+    assert r2[0] > 0.8
+    assert r2[1] == pytest.approx(0.0, abs=0.05)
+    assert r2[2] == 0.0  # a constant factor
+    assert neighbour_r2(np.zeros((300, 3)), folded[:, None])[0] < 0.05  # a collapsed representation
+
+
+def test_neighbour_r2_by_hand_and_its_bounds():
+    x = np.array([[0.0], [1.0], [10.0], [11.0]])
+    # one neighbour each: 1, 0, 3, 2; predicted y = 1, 0, 3, 2 against 0, 1, 2, 3: residual 4, total 5
+    assert neighbour_r2(x, np.arange(4.0), n_neighbors=1) == [pytest.approx(1 - 4 / 5)]
+    with pytest.raises(ValueError, match=r"n_neighbors must be in \[1, 3\]"):
+        neighbour_r2(x, np.arange(4.0), n_neighbors=4)
