@@ -11,7 +11,8 @@ each variant and measures how well the 2-D abstract states keep the maze's layou
   abstract state back to the image): the paper's appendix reports that this does not keep the states apart either.
 
 For each variant: trustworthiness of the abstract states against the true grid coordinates, the accuracy of the
-predicted transitions (nearest encoded state = the true next state), the spread (collapse measure), and a figure.
+predicted transitions (nearest encoded state = the true next state), the spread (collapse measure), the direction
+cosine (how well the up action's predicted changes follow L_interpr's v(up) = [1, 0], Fig. 4b), and a figure.
 Results in ``results/simple_maze[_quick]/``.
 
     python examples/simple_maze.py            # 100k gradient steps per variant, the paper's length
@@ -42,15 +43,27 @@ from resumable import add_checkpoint_arguments, check_checkpoint_arguments, remo
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_crar import CRAR
-from sb3_crar.metrics import encode_observations, predicted_next_states, spread, transition_accuracy, trustworthiness
+from sb3_crar.metrics import (
+    direction_cosine,
+    encode_observations,
+    predicted_next_states,
+    spread,
+    transition_accuracy,
+    trustworthiness,
+)
 from sb3_crar.offline import collect_random_transitions
 from sb3_crar.paper import SIMPLE_MAZE
 from sb3_crar.plotting import save_abstract_state_figure
 
 NO_LD = {"random_pairs": 0.0, "successive_pairs": 0.0, "ball": 0.0}
+#: L_interpr's action and direction (Fig. 4b): action 0 (up) moves the first feature of the abstract state up.
+INTERPRETABLE_ACTION, INTERPRETABLE_DIRECTION = 0, [1.0, 0.0]
 VARIANTS: dict[str, dict] = {
     "crar": {},
-    "interpretability": {"interpretability_directions": {0: [1.0, 0.0]}, "loss_weights": {"interpretability": 0.5}},
+    "interpretability": {
+        "interpretability_directions": {INTERPRETABLE_ACTION: INTERPRETABLE_DIRECTION},
+        "loss_weights": {"interpretability": 0.5},
+    },
     "no_Ld": {"loss_weights": NO_LD},
     "autoencoder": {"loss_weights": {**NO_LD, "reconstruction": 1.0}},
 }
@@ -67,18 +80,24 @@ def evaluate(model: CRAR, observations: np.ndarray, states: np.ndarray, next_ind
     :param observations: every reachable state's observation
     :param states: their true coordinates
     :param next_index: the index of each state's true next state, per action (see ``common.true_transitions``)
-    :return: trustworthiness, transition accuracy and spread
+    :return: trustworthiness, transition accuracy, spread, and the direction cosine: the mean cosine between the
+        predicted change τ(x, up) and L_interpr's v(up) = [1, 0] over the states that the up action really moves
+        (for every variant: without L_interpr it shows where the up action happens to point)
     """
     x = encode_observations(model.policy, observations)
-    predicted = np.concatenate([predicted_next_states(model.policy, observations, a) for a in range(next_index.shape[1])])
+    n_actions = next_index.shape[1]
+    predicted = np.stack([predicted_next_states(model.policy, observations, a) for a in range(n_actions)])
+    moves = next_index[:, INTERPRETABLE_ACTION] != np.arange(len(x))
+    changes = predicted[INTERPRETABLE_ACTION][moves] - x[moves]
     return {
         "trustworthiness": trustworthiness(x, states),
-        "transition_accuracy": transition_accuracy(predicted, x, next_index.T.reshape(-1)),
+        "transition_accuracy": transition_accuracy(predicted.reshape(-1, x.shape[1]), x, next_index.T.reshape(-1)),
         "spread": spread(x),
+        "direction_cosine": direction_cosine(changes, INTERPRETABLE_DIRECTION),
     }
 
 
-MEASURES = ("trustworthiness", "transition_accuracy", "spread")
+MEASURES = ("trustworthiness", "transition_accuracy", "spread", "direction_cosine")
 
 
 def aggregate_runs(folders: list[Path], output_dir: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
@@ -115,9 +134,11 @@ def aggregate_runs(folders: list[Path], output_dir: Path, reps: int = 2000, seed
     for name in VARIANTS:
         present = [run for run in runs if name in run["variants"]]
         if present:
+            # a measure added later is reported only when every run of the variant has it
+            measured = [m for m in MEASURES if all(m in run["variants"][name] for run in present)]
             summary["variants"][name] = {
                 "seeds": [int(run["seed"]) for run in present],
-                **{m: interval_estimates([run["variants"][name][m] for run in present], reps, seed) for m in MEASURES},
+                **{m: interval_estimates([run["variants"][name][m] for run in present], reps, seed) for m in measured},
             }
     lines = [
         f"Simple maze, seeds {seeds}, {summary['gradient_steps']} gradient steps per variant: mean [95 % CI] and IQM "
@@ -129,6 +150,9 @@ def aggregate_runs(folders: list[Path], output_dir: Path, reps: int = 2000, seed
     for name, entry in summary["variants"].items():
         cells = []
         for m in MEASURES:
+            if m not in entry:
+                cells.append("–")
+                continue
             e = entry[m]
             digits = 4 if m == "spread" else 3
             low, high = e["mean_ci"]

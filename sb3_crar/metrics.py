@@ -132,3 +132,21 @@ def neighbour_r2(abstract_states: np.ndarray, factors: np.ndarray, n_neighbors: 
     residual = ((y - predicted) ** 2).sum(axis=0)
     total = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
     return [float(max(0.0, 1.0 - r / t)) if t > 0 else 0.0 for r, t in zip(residual, total, strict=True)]
+
+
+def direction_cosine(changes: np.ndarray, direction: np.ndarray, eps: float = 1e-12) -> float:
+    """
+    How well predicted changes of abstract state follow a chosen direction (what L_interpr asks of τ, paper section
+    "Interpretability"): the mean over rows of cos(changes[:, :k], v), with ``k = len(direction)``. 1: every change
+    points along ``v``; about 0 for directions unrelated to ``v``; −1: every change points against it.
+
+    :param changes: predicted changes τ(x, a) = x' − x, ``(M, n_features)`` (``n_features >= k``)
+    :param direction: v, ``(k,)``, not zero
+    :param eps: added to the product of the norms
+    :return: the mean cosine in [−1, 1]
+    """
+    v = np.asarray(direction, float).ravel()
+    if not np.any(v):
+        raise ValueError("direction must not be the zero vector")
+    u = np.asarray(changes, float).reshape(len(changes), -1)[:, : len(v)]
+    return float(np.mean(u @ v / (np.linalg.norm(u, axis=1) * np.linalg.norm(v) + eps)))

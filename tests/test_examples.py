@@ -51,6 +51,7 @@ def test_simple_maze_writes_metrics_and_figures(tmp_path, run_example):
     assert set(results["variants"]) == {"crar", "interpretability", "no_Ld", "autoencoder"}
     for name, row in results["variants"].items():
         assert 0.0 <= row["trustworthiness"] <= 1.0 and 0.0 <= row["transition_accuracy"] <= 1.0
+        assert -1.0 <= row["direction_cosine"] <= 1.0
         assert (tmp_path / f"{name}.png").stat().st_size > 0
     assert not (tmp_path / "dataset.pkl").exists()
 
@@ -77,6 +78,7 @@ def test_simple_maze_aggregates_seeds(tmp_path, run_example):
         folder = tmp_path / f"seed{seed}"
         folder.mkdir()
         variants = {"crar": {"trustworthiness": value, "transition_accuracy": value / 2, "spread": 1.0}}
+        variants["crar"] |= {"direction_cosine": value} if seed > 0 else {}  # a measure that seed 0's run predates
         if seed < 2:
             variants["no_Ld"] = {"trustworthiness": 0.5, "transition_accuracy": 0.0, "spread": 0.001}
         run = {"seed": seed, "gradient_steps": 30, "stop_gradient_next": False, "variants": variants, "argv": ["x"]}
@@ -87,7 +89,11 @@ def test_simple_maze_aggregates_seeds(tmp_path, run_example):
     crar = summary["variants"]["crar"]
     assert summary["seeds"] == [0, 1, 2] and crar["seeds"] == [0, 1, 2] and summary["variants"]["no_Ld"]["seeds"] == [0, 1]
     assert abs(crar["trustworthiness"]["mean"] - 0.8) < 1e-9 and 0.7 - 1e-9 <= crar["trustworthiness"]["mean_ci"][0] < 0.8
-    assert "| crar | 3 |" in (tmp_path / "summary" / "summary.md").read_text()
+    assert "direction_cosine" not in crar and "trustworthiness" in summary["variants"]["no_Ld"]
+    assert (
+        "| crar | 3 |" in (tmp_path / "summary" / "summary.md").read_text()
+        and "| –" in (tmp_path / "summary" / "summary.md").read_text()
+    )
 
 
 def test_simple_maze_aggregates_variants_run_apart(tmp_path, run_example):

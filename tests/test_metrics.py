@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sb3_crar.metrics import linear_r2, neighbour_r2, spread, transition_accuracy, trustworthiness
+from sb3_crar.metrics import direction_cosine, linear_r2, neighbour_r2, spread, transition_accuracy, trustworthiness
 
 GRID = np.array([(r, c) for r in range(6) for c in range(6)], dtype=float)
 
@@ -61,3 +61,13 @@ def test_neighbour_r2_by_hand_and_its_bounds():
     assert neighbour_r2(x, np.arange(4.0), n_neighbors=1) == [pytest.approx(1 - 4 / 5)]
     with pytest.raises(ValueError, match=r"n_neighbors must be in \[1, 3\]"):
         neighbour_r2(x, np.arange(4.0), n_neighbors=4)
+
+
+def test_direction_cosine_by_hand():
+    v = np.array([1.0, 0.0])
+    # along v, against v, orthogonal, and at 45 degrees; the third feature is not compared
+    changes = np.array([[2.0, 0.0, 5.0], [-1.0, 0.0, 0.0], [0.0, 3.0, 0.0], [1.0, 1.0, -9.0]])
+    assert direction_cosine(changes, v) == pytest.approx((1 - 1 + 0 + 2**-0.5) / 4)
+    assert direction_cosine(changes[:1], [0.5, 0.0]) == pytest.approx(1.0)  # the norm of v does not matter
+    with pytest.raises(ValueError, match="zero vector"):
+        direction_cosine(changes, [0.0, 0.0])
