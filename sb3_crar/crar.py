@@ -375,6 +375,11 @@ class CRAR(OffPolicyAlgorithm):
             if not isinstance(update, dict):
                 raise ValueError(f"loss_weights: expected a dict {{term: weight}}, got {update!r}")
             self.loss_weights = {**self.loss_weights, **update}
+        if loading and isinstance(self.interpretability_directions, dict):
+            # SB3 saves the hyperparameters as JSON, whose object keys are strings: the actions come back as "0", "1"
+            self.interpretability_directions = {
+                int(a) if isinstance(a, str) and a.isdigit() else a: v for a, v in self.interpretability_directions.items()
+            }
         self._validate(loading)
         keep_freed_memory()
         self.policy_kwargs = {

@@ -57,6 +57,18 @@ def test_training_continues_after_load(tmp_path, tiny_settings):
     assert loaded.policy.optimizer.state  # the optimizer state came back and keeps going
 
 
+def test_interpretability_directions_survive_save_and_load(tmp_path, tiny_settings):
+    # SB3 saves hyperparameters as JSON, which turns the integer actions of the dict into strings
+    directions = {0: [1.0, 0.0], 1: [0.0, 1.0]}
+    model = CRAR("MlpPolicy", "CartPole-v1", interpretability_directions=directions, seed=0, **tiny_settings)
+    model.learn(300)
+    model.save(tmp_path / "crar.zip")
+    loaded = CRAR.load(tmp_path / "crar.zip", env=model.get_env())
+    assert loaded.interpretability_directions == directions
+    loaded.learn(300, reset_num_timesteps=False)
+    assert loaded._n_updates > model._n_updates
+
+
 def test_planning_depth_can_change_on_a_loaded_model(tmp_path, tiny_settings):
     model = CRAR("MlpPolicy", "CartPole-v1", planning_depth=0, seed=0, **tiny_settings)
     model.save(tmp_path / "crar.zip")
