@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from common import TEST_SEED, add_common_arguments, apply_quick, make_model, run_metadata, set_threads, write_json
 from stable_baselines3.common.callbacks import BaseCallback
@@ -165,6 +166,34 @@ def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
     return save_figure(fig, path)
 
 
+def catcher_factors(states: np.ndarray) -> np.ndarray:
+    """
+    :param states: true states of ``enumerate_states``: ball row, ball column (0 or 9), paddle column
+    :return: the factors of :data:`FACTORS`, ``(N, 3)``: ball row, ball side (0 left, 1 right), paddle column
+    """
+    return np.stack([states[:, 0], states[:, 1] > 0, states[:, 2]], axis=1).astype(float)
+
+
+def neighbour_r2_references(seed: int = 0) -> dict[str, dict[str, float]]:
+    """
+    What :func:`sb3_crar.metrics.neighbour_r2` gives on the catcher's 200 states for two made-up 3-D abstract states:
+    the true factors themselves, standardised (the best this measure can give on this grid of states), and random
+    normal vectors (none of the factors).
+
+    :param seed: seed of the random vectors
+    :return: reference -> factor -> R²
+    """
+    env = gym.make(CATCHER.env_id)
+    _, states = env.unwrapped.enumerate_states()  # type: ignore[attr-defined]
+    env.close()
+    factors = catcher_factors(states)
+    embeddings = {
+        "true_factors": (factors - factors.mean(axis=0)) / factors.std(axis=0),
+        "random": np.random.default_rng(seed).normal(size=factors.shape),
+    }
+    return {name: dict(zip(FACTORS, neighbour_r2(x, factors), strict=True)) for name, x in embeddings.items()}
+
+
 def run_measures(run: dict[str, Any]) -> dict[str, float]:
     """
     The measures of one run file that ``--aggregate`` reports (:data:`MEASURES`).
@@ -214,8 +243,10 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
         "timesteps": runs[0]["timesteps"],
         "runs": [{"file": run["file"], "argv": run["argv"], "commit": run["commit"]} for run in runs],
         "measures": {m: interval_estimates([v[m] for v in values], reps, seed) for m in MEASURES},
+        "neighbour_r2_references": neighbour_r2_references(seed),
         "curves": {"timesteps": steps, **curves},
     }
+    references = summary["neighbour_r2_references"]
     lines = [
         f"Catcher, seeds {summary['seeds']}, {summary['timesteps']} steps: mean and IQM over seeds with 95 % "
         "stratified-bootstrap intervals (rliable).",
@@ -230,6 +261,13 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
             f"| {s} | " + " | ".join(f"{v[m]:.3f}" for m in MEASURES) + " |"
             for s, v in zip(summary["seeds"], values, strict=True)
         ),
+        "",
+        "5-NN R² of made-up abstract states, for reference: "
+        + "; ".join(
+            f"{words}: " + ", ".join(f"{name.replace('_', ' ')} {references[key][name]:.3f}" for name in FACTORS)
+            for key, words in (("true_factors", "the true factors, standardised"), ("random", "random vectors"))
+        )
+        + ".",
         "",
     ]
     summary["markdown"] = "\n".join(lines)
@@ -313,7 +351,7 @@ def main() -> None:
     assert isinstance(env, DummyVecEnv)
     observations, states = env.envs[0].unwrapped.enumerate_states()  # type: ignore[attr-defined]
     labels = ["ball left" if col == 0 else "ball right" for col in states[:, 1]]
-    factors = np.stack([states[:, 0], states[:, 1] > 0, states[:, 2]], axis=1)
+    factors = catcher_factors(states)
     abstract_states = encode_observations(model.policy, observations)
     r2 = dict(zip(FACTORS, linear_r2(abstract_states, factors), strict=True))
     nn_r2 = dict(zip(FACTORS, neighbour_r2(abstract_states, factors), strict=True))

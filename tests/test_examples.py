@@ -187,6 +187,9 @@ def test_catcher_aggregates_the_seeds_present(tmp_path, run_example):
     assert summary["measures"]["catch_rate_d0"]["values"] == rates
     assert summary["measures"]["catch_rate_d0"]["mean"] == pytest.approx(sum(rates) / 2)
     assert (tmp_path / "catch_rate.png").stat().st_size > 0 and "greedy (D = 0) catch rate" in printed
+    references = summary["neighbour_r2_references"]
+    assert min(references["true_factors"].values()) > 0.95 and max(references["random"].values()) < 0.05
+    assert "nn_r2_paddle_col" in summary["measures"] and "the true factors, standardised" in printed
 
 
 def test_key_maze_diagnostics_reads_the_saved_agents(tmp_path, run_example):
