@@ -85,7 +85,8 @@ def set_threads(threads: int) -> None:
 
 def git_commit() -> str:
     """
-    The commit of the working tree, with ``+dirty`` when it has uncommitted changes to tracked files.
+    The commit of the working tree, with ``+dirty`` when it has uncommitted changes to tracked files outside
+    ``results/`` (result files that a run of several seeds rewrites one by one do not change the code).
 
     :return: the short hash (``"unknown"`` outside a git checkout)
     """
@@ -93,7 +94,10 @@ def git_commit() -> str:
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True).stdout
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results"],
+            cwd=root,
+            capture_output=True,
+            text=True,
         )
     except OSError:
         return "unknown"
