@@ -8,6 +8,7 @@ CRAR environments): the caller passes the observations and the true coordinates,
 
 import numpy as np
 import torch as th
+from numpy.typing import ArrayLike
 from sklearn.manifold import trustworthiness as sk_trustworthiness
 
 from sb3_crar.policies import CRARPolicy
@@ -134,7 +135,7 @@ def neighbour_r2(abstract_states: np.ndarray, factors: np.ndarray, n_neighbors: 
     return [float(max(0.0, 1.0 - r / t)) if t > 0 else 0.0 for r, t in zip(residual, total, strict=True)]
 
 
-def direction_cosine(changes: np.ndarray, direction: np.ndarray, eps: float = 1e-12) -> float:
+def direction_cosine(changes: np.ndarray, direction: ArrayLike, eps: float = 1e-12) -> float:
     """
     How well predicted changes of abstract state follow a chosen direction (what L_interpr asks of τ, paper section
     "Interpretability"): the mean over rows of cos(changes[:, :k], v), with ``k = len(direction)``. 1: every change
