@@ -88,6 +88,14 @@ def spread(abstract_states: np.ndarray) -> float:
     return float(np.mean((x.max(axis=0) - x.min(axis=0)) / 2.0))
 
 
+def _r2_per_column(y: np.ndarray, predicted: np.ndarray) -> list[float]:
+    """:return: per column of ``y``, 1 − residual / total sum of squares of ``predicted``, clipped to [0, 1]; 0 for
+    a column that does not vary"""
+    residual = ((y - predicted) ** 2).sum(axis=0)
+    total = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
+    return [float(max(0.0, 1.0 - r / t)) if t > 0 else 0.0 for r, t in zip(residual, total, strict=True)]
+
+
 def linear_r2(abstract_states: np.ndarray, factors: np.ndarray) -> list[float]:
     """
     How linearly each true factor can be read from the abstract states: for each column of ``factors``, the
@@ -103,9 +111,7 @@ def linear_r2(abstract_states: np.ndarray, factors: np.ndarray) -> list[float]:
     y = np.asarray(factors, float).reshape(len(x), -1)
     design = np.hstack([x, np.ones((len(x), 1))])
     coefficients, *_ = np.linalg.lstsq(design, y, rcond=None)
-    residual = ((y - design @ coefficients) ** 2).sum(axis=0)
-    total = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
-    return [float(max(0.0, 1.0 - r / t)) if t > 0 else 0.0 for r, t in zip(residual, total, strict=True)]
+    return _r2_per_column(y, design @ coefficients)
 
 
 def neighbour_r2(abstract_states: np.ndarray, factors: np.ndarray, n_neighbors: int = 5) -> list[float]:
@@ -129,10 +135,7 @@ def neighbour_r2(abstract_states: np.ndarray, factors: np.ndarray, n_neighbors: 
     distances = ((x[:, None, :] - x[None, :, :]) ** 2).sum(axis=2)
     np.fill_diagonal(distances, np.inf)
     neighbours = np.argsort(distances, axis=1, kind="stable")[:, :n_neighbors]
-    predicted = y[neighbours].mean(axis=1)
-    residual = ((y - predicted) ** 2).sum(axis=0)
-    total = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
-    return [float(max(0.0, 1.0 - r / t)) if t > 0 else 0.0 for r, t in zip(residual, total, strict=True)]
+    return _r2_per_column(y, y[neighbours].mean(axis=1))
 
 
 def direction_cosine(changes: np.ndarray, direction: ArrayLike, eps: float = 1e-12) -> float:
