@@ -13,10 +13,11 @@ figures beside it: ``<name>_representation.png``, the 3-D abstract state of ever
     python examples/catcher.py            # 50k steps, the paper's setting
     python examples/catcher.py --quick    # a minutes-long run
 
-The result file also holds, per true factor of the 200 states (ball row, ball side, paddle column), how linearly it
-can be read from the abstract state, by an affine fit (``sb3_crar.metrics.linear_r2``) and by any smooth function
-(``sb3_crar.metrics.neighbour_r2``, leave-one-out 5-nearest-neighbour regression; the paper's Fig. 6 shows the 3-D
-abstract state separating them), and each loss term's mean over the first and the last 10 logged intervals (Fig. 5).
+The result file also holds, per true factor of the 200 states (ball row, ball side, paddle column, and the paddle's
+distance to the ball's column, which decides the catch), how well it can be read from the abstract state, by an affine
+fit (``sb3_crar.metrics.linear_r2``) and by any smooth function (``sb3_crar.metrics.neighbour_r2``, leave-one-out
+5-nearest-neighbour regression; the paper's Fig. 6 shows the 3-D abstract state separating them), the abstract states
+themselves, and each loss term's mean over the first and the last 10 logged intervals (Fig. 5).
 Several seeds go to one folder as ``<folder>/runs/crar_seed<k>.json``; ``--aggregate <folder>`` then writes, over
 the seeds present, the mean and IQM of each measure with 95 % stratified-bootstrap intervals (rliable) to
 ``summary.json`` and ``summary.md``, and the catch rate against steps with its band to ``catch_rate.png``::
@@ -50,8 +51,11 @@ from sb3_crar.plotting import new_figure, save_abstract_state_figure, save_figur
 FINAL_EVAL_SEED = 12345
 #: The ``--quick`` run.
 QUICK = dict(timesteps=3000, eval_freq=1000)
-#: The true factors of a catcher state, in the order of ``enumerate_states`` (the ball's column is 0 or 9: its side).
-FACTORS = ("ball_row", "ball_side", "paddle_col")
+#: The true factors of a catcher state, in the order of ``enumerate_states`` (the ball's column is 0 or 9: its side),
+#: then one derived from them: the paddle's distance to the ball's column, which decides the catch (within one cell).
+FACTORS = ("ball_row", "ball_side", "paddle_col", "paddle_distance")
+#: The factors that make up the state (the others are functions of these).
+STATE_FACTORS = FACTORS[:3]
 #: Logged intervals averaged at each end of training by :func:`loss_ends`.
 LOSS_WINDOW = 10
 #: What ``--aggregate`` reports: result key -> words.
@@ -169,16 +173,18 @@ def save_loss_figure(progress_csv: Path, path: Path, title: str) -> Path:
 def catcher_factors(states: np.ndarray) -> np.ndarray:
     """
     :param states: true states of ``enumerate_states``: ball row, ball column (0 or 9), paddle column
-    :return: the factors of :data:`FACTORS`, ``(N, 3)``: ball row, ball side (0 left, 1 right), paddle column
+    :return: the factors of :data:`FACTORS`, ``(N, 4)``: ball row, ball side (0 left, 1 right), paddle column, and
+        the paddle's distance to the ball's column
     """
-    return np.stack([states[:, 0], states[:, 1] > 0, states[:, 2]], axis=1).astype(float)
+    distance = np.abs(states[:, 2] - states[:, 1])
+    return np.stack([states[:, 0], states[:, 1] > 0, states[:, 2], distance], axis=1).astype(float)
 
 
 def neighbour_r2_references(seed: int = 0) -> dict[str, dict[str, float]]:
     """
     What :func:`sb3_crar.metrics.neighbour_r2` gives on the catcher's 200 states for two made-up 3-D abstract states:
-    the true factors themselves, standardised (the best this measure can give on this grid of states), and random
-    normal vectors (none of the factors).
+    the state's three factors (:data:`STATE_FACTORS`) themselves, standardised (the best this measure can give on this
+    grid of states), and random normal vectors (none of the factors).
 
     :param seed: seed of the random vectors
     :return: reference -> factor -> R²
@@ -187,16 +193,18 @@ def neighbour_r2_references(seed: int = 0) -> dict[str, dict[str, float]]:
     _, states = env.unwrapped.enumerate_states()  # type: ignore[attr-defined]
     env.close()
     factors = catcher_factors(states)
+    true = factors[:, : len(STATE_FACTORS)]
     embeddings = {
-        "true_factors": (factors - factors.mean(axis=0)) / factors.std(axis=0),
-        "random": np.random.default_rng(seed).normal(size=factors.shape),
+        "true_factors": (true - true.mean(axis=0)) / true.std(axis=0),
+        "random": np.random.default_rng(seed).normal(size=true.shape),
     }
     return {name: dict(zip(FACTORS, neighbour_r2(x, factors), strict=True)) for name, x in embeddings.items()}
 
 
 def run_measures(run: dict[str, Any]) -> dict[str, float]:
     """
-    The measures of one run file that ``--aggregate`` reports (:data:`MEASURES`).
+    The measures of one run file that ``--aggregate`` reports (:data:`MEASURES`); a factor added after the run was
+    made (``paddle_distance``) is missing from it.
 
     :param run: a result file of this script
     :return: measure -> value
@@ -207,8 +215,8 @@ def run_measures(run: dict[str, Any]) -> dict[str, float]:
     return {
         "catch_rate_d0": run["catch_rate_d0"],
         "catch_rate_d1": run["catch_rate_d1"],
-        **{f"r2_{name}": run["linear_r2"][name] for name in FACTORS},
-        **{f"nn_r2_{name}": run["neighbour_r2"][name] for name in FACTORS},
+        **{f"r2_{name}": run["linear_r2"][name] for name in FACTORS if name in run["linear_r2"]},
+        **{f"nn_r2_{name}": run["neighbour_r2"][name] for name in FACTORS if name in run["neighbour_r2"]},
         "losses_fallen": float(np.mean(fallen)),
         "total_loss_ratio": total["last"] / total["first"],
     }
@@ -232,6 +240,8 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     if len(lengths) != 1:
         raise SystemExit(f"--aggregate: the runs differ in (timesteps, loss_mode, stop_gradient_next): {sorted(lengths)}")
     values = [run_measures(run) for run in runs]
+    # a measure added later is reported only when every run has it
+    measures = {m: words for m, words in MEASURES.items() if all(m in v for v in values)}
     steps = sorted(set.intersection(*({entry["timestep"] for entry in run["history"]} for run in runs)))
     curves = {}
     for depth in (0, 1):
@@ -242,7 +252,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
         "seeds": [int(run["seed"]) for run in runs],
         "timesteps": runs[0]["timesteps"],
         "runs": [{"file": run["file"], "argv": run["argv"], "commit": run["commit"]} for run in runs],
-        "measures": {m: interval_estimates([v[m] for v in values], reps, seed) for m in MEASURES},
+        "measures": {m: interval_estimates([v[m] for v in values], reps, seed) for m in measures},
         "neighbour_r2_references": neighbour_r2_references(seed),
         "curves": {"timesteps": steps, **curves},
     }
@@ -251,14 +261,14 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
         f"Catcher, seeds {summary['seeds']}, {summary['timesteps']} steps: mean and IQM over seeds with 95 % "
         "stratified-bootstrap intervals (rliable).",
         "",
-        *measures_table({"CRAR": summary["measures"]}, MEASURES, "agent", digits=3),
+        *measures_table({"CRAR": summary["measures"]}, measures, "agent", digits=3),
         "",
         "Per seed:",
         "",
-        "| seed | " + " | ".join(MEASURES.values()) + " |",
-        "|---|" + "---:|" * len(MEASURES),
+        "| seed | " + " | ".join(measures.values()) + " |",
+        "|---|" + "---:|" * len(measures),
         *(
-            f"| {s} | " + " | ".join(f"{v[m]:.3f}" for m in MEASURES) + " |"
+            f"| {s} | " + " | ".join(f"{v[m]:.3f}" for m in measures) + " |"
             for s, v in zip(summary["seeds"], values, strict=True)
         ),
         "",
@@ -386,6 +396,9 @@ def main() -> None:
         "history": [{"timestep": t, "catch_rate_d0": a, "catch_rate_d1": b} for t, a, b in history],
         "linear_r2": r2,
         "neighbour_r2": nn_r2,
+        # the abstract state of each of the 200 states (in the order of ``enumerate_states``), so that a measure
+        # added later can be computed from the result file
+        "abstract_states": np.round(abstract_states, 6).tolist(),
         "losses": loss_ends(read_losses(log_dir / "progress.csv")),
         "train_wall_seconds": round(train_seconds, 1),
         "figures": figures,

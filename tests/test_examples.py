@@ -6,9 +6,11 @@ import json
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 from sb3_crar import CRAR
+from sb3_crar.metrics import neighbour_r2
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("examples_common", ROOT / "examples" / "common.py")
@@ -167,8 +169,19 @@ def test_catcher_writes_catch_rates_and_figures(tmp_path, run_example):
         assert Path(figure).stat().st_size > 0
     assert (tmp_path / "runs" / "catcher" / "progress.csv").exists()
     for measure in ("linear_r2", "neighbour_r2"):
-        assert set(results[measure]) == {"ball_row", "ball_side", "paddle_col"}
+        assert set(results[measure]) == {"ball_row", "ball_side", "paddle_col", "paddle_distance"}
         assert all(0.0 <= r2 <= 1.0 for r2 in results[measure].values())
+    # the stored abstract states are the ones measured: the measure computed again from the file agrees
+    abstract_states = np.array(results["abstract_states"])
+    env = gym.make("CRAR/Catcher-v0")
+    _, states = env.unwrapped.enumerate_states()
+    ball_col, paddle_col = states[:, 1], states[:, 2]
+    factors = np.stack([states[:, 0], ball_col > 0, paddle_col, np.abs(paddle_col - ball_col)], axis=1).astype(float)
+    again = neighbour_r2(abstract_states, factors)
+    assert abstract_states.shape == (200, 3)
+    assert again == pytest.approx(
+        [results["neighbour_r2"][k] for k in ("ball_row", "ball_side", "paddle_col", "paddle_distance")], abs=1e-3
+    )
     assert "loss" in results["losses"] and all(set(ends) == {"first", "last"} for ends in results["losses"].values())
 
 
@@ -189,7 +202,16 @@ def test_catcher_aggregates_the_seeds_present(tmp_path, run_example):
     assert (tmp_path / "catch_rate.png").stat().st_size > 0 and "greedy (D = 0) catch rate" in printed
     references = summary["neighbour_r2_references"]
     assert min(references["true_factors"].values()) > 0.95 and max(references["random"].values()) < 0.05
-    assert "nn_r2_paddle_col" in summary["measures"] and "the true factors, standardised" in printed
+    assert "nn_r2_paddle_distance" in summary["measures"] and "the true factors, standardised" in printed
+    # a run made before a factor was added: that factor's measures are left out, the others still aggregate
+    older = tmp_path / "runs" / "crar_seed1.json"
+    run = json.loads(older.read_text())
+    for measure in ("linear_r2", "neighbour_r2"):
+        del run[measure]["paddle_distance"]
+    older.write_text(json.dumps(run))
+    run_example("catcher.py", "--aggregate", str(tmp_path))
+    measures = json.loads((tmp_path / "summary.json").read_text())["measures"]
+    assert "nn_r2_paddle_col" in measures and "nn_r2_paddle_distance" not in measures and "r2_paddle_distance" not in measures
 
 
 def test_key_maze_diagnostics_reads_the_saved_agents(tmp_path, run_example):
