@@ -398,7 +398,7 @@ def main() -> None:
         "neighbour_r2": nn_r2,
         # the abstract state of each of the 200 states (in the order of ``enumerate_states``), so that a measure
         # added later can be computed from the result file
-        "abstract_states": np.round(abstract_states, 6).tolist(),
+        "abstract_states": np.round(abstract_states.astype(np.float64), 6).tolist(),
         "losses": loss_ends(read_losses(log_dir / "progress.csv")),
         "train_wall_seconds": round(train_seconds, 1),
         "figures": figures,
