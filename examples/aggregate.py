@@ -130,6 +130,18 @@ def good_action_key(policy: str, kind: str) -> str:
     return "good_action_rate_" + policy
 
 
+def measured_by_all(measures: list[str], runs: list[dict[str, Any]]) -> list[str]:
+    """
+    The measures every run has, in the order given: a measure added to a script after some of its runs were made is
+    reported only once every run has it (the older runs still aggregate on the others).
+
+    :param measures: measure names
+    :param runs: one mapping of measure -> value per run
+    :return: the measures of ``measures`` present in every run
+    """
+    return [m for m in measures if all(m in run for run in runs)]
+
+
 def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 

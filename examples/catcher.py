@@ -233,15 +233,14 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``catch_rate.png``)
     """
-    from aggregate import experiment_runs, interval_estimates, mean_band, measures_table
+    from aggregate import experiment_runs, interval_estimates, mean_band, measured_by_all, measures_table
 
     runs = experiment_runs(folder, "catcher")
     lengths = {(int(run["timesteps"]), run["loss_mode"], bool(run["stop_gradient_next"])) for run in runs}
     if len(lengths) != 1:
         raise SystemExit(f"--aggregate: the runs differ in (timesteps, loss_mode, stop_gradient_next): {sorted(lengths)}")
     values = [run_measures(run) for run in runs]
-    # a measure added later is reported only when every run has it
-    measures = {m: words for m, words in MEASURES.items() if all(m in v for v in values)}
+    measures = {m: MEASURES[m] for m in measured_by_all(list(MEASURES), values)}
     steps = sorted(set.intersection(*({entry["timestep"] for entry in run["history"]} for run in runs)))
     curves = {}
     for depth in (0, 1):

@@ -112,7 +112,7 @@ def aggregate_runs(folders: list[Path], output_dir: Path, reps: int = 2000, seed
     :param seed: seed of the bootstrap
     :return: the summary
     """
-    from aggregate import interval_estimates
+    from aggregate import interval_estimates, measured_by_all
 
     runs = [json.loads((folder / "results.json").read_text()) for folder in folders]
     lengths = {(run["gradient_steps"], run.get("stop_gradient_next", False)) for run in runs}
@@ -134,8 +134,7 @@ def aggregate_runs(folders: list[Path], output_dir: Path, reps: int = 2000, seed
     for name in VARIANTS:
         present = [run for run in runs if name in run["variants"]]
         if present:
-            # a measure added later is reported only when every run of the variant has it
-            measured = [m for m in MEASURES if all(m in run["variants"][name] for run in present)]
+            measured = measured_by_all(list(MEASURES), [run["variants"][name] for run in present])
             summary["variants"][name] = {
                 "seeds": [int(run["seed"]) for run in present],
                 **{m: interval_estimates([run["variants"][name][m] for run in present], reps, seed) for m in measured},
