@@ -26,6 +26,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_crar.layers import MAX_PATCH_SIZE, Padding, PatchConv2d, ToContiguous, WindowMaxPool2d
 from sb3_crar.planning import MAX_PLANNING_NODES, check_planning_tree, plan
 
 #: Hidden layer sizes of the dense parts, from the paper's appendix.
@@ -148,7 +149,9 @@ ConvSpec = tuple[int, int] | tuple[int, int, int] | str
 MONOTONE_ACTIVATIONS: tuple[type[nn.Module], ...] = (nn.Tanh, nn.ReLU, nn.Sigmoid, nn.ELU, nn.LeakyReLU, nn.Identity)
 
 
-def conv_stack(in_channels: int, spec: list[ConvSpec], activation_fn: type[nn.Module] = nn.Tanh) -> nn.Sequential:
+def conv_stack(
+    in_channels: int, spec: list[ConvSpec], activation_fn: type[nn.Module] = nn.Tanh, patch_first: bool = False
+) -> nn.Sequential:
     """
     Convolutions, each followed by ``activation_fn``: ``(channels, kernel_size)`` has "same" padding and stride 1 (the
     paper's), ``(channels, kernel_size, stride)`` no padding and that stride (NatureCNN's); ``"pool2"``/``"pool3"``
@@ -158,13 +161,17 @@ def conv_stack(in_channels: int, spec: list[ConvSpec], activation_fn: type[nn.Mo
     :param in_channels: input channels
     :param spec: list of ``(channels, kernel_size)``, ``(channels, kernel_size, stride)`` or ``"poolK"``
     :param activation_fn: activation after each convolution
+    :param patch_first: compute a small first convolution (a "same" one of at most
+        :data:`~sb3_crar.layers.MAX_PATCH_SIZE` input values per output) as a :class:`~sb3_crar.layers.PatchConv2d`,
+        which also makes the zero padding of a second "same" convolution of even kernel size when ``activation_fn``
+        maps 0 to 0 (the ``ZeroPad2d`` it replaces becomes an ``nn.Identity``): the same function and parameters
     :return: the network
     """
     layers: list[nn.Module] = []
     channels = in_channels
     for item in spec:
         if isinstance(item, str):
-            pool = nn.MaxPool2d(int(item.removeprefix("pool")))
+            pool = WindowMaxPool2d(int(item.removeprefix("pool")))
             if layers and isinstance(layers[-1], MONOTONE_ACTIVATIONS):
                 # max-pool before the activation: the same function (the activation is non-decreasing, so
                 # pool(act(z)) = act(pool(z))) with the activation evaluated on 1/k² of the elements
@@ -184,7 +191,41 @@ def conv_stack(in_channels: int, spec: list[ConvSpec], activation_fn: type[nn.Mo
             else:
                 layers += [nn.Conv2d(channels, out, kernel, padding=kernel // 2), activation_fn()]
             channels = out
+    if patch_first:
+        _patch_first_convolution(layers, in_channels, activation_fn)
     return nn.Sequential(*layers)
+
+
+#: Activations with f(0) = 0: a zero padding before them is a zero padding after them.
+ZERO_PRESERVING_ACTIVATIONS: tuple[type[nn.Module], ...] = (nn.Tanh, nn.ReLU, nn.ELU, nn.LeakyReLU, nn.Identity)
+
+
+def _patch_first_convolution(layers: list[nn.Module], in_channels: int, activation_fn: type[nn.Module]) -> None:
+    """Replace, in place, the first convolution of ``layers`` by a :class:`PatchConv2d` (see :func:`conv_stack`)."""
+    before = layers[0] if isinstance(layers[0], nn.ZeroPad2d) else None
+    index = 0 if before is None else 1
+    conv = layers[index]
+    if not isinstance(conv, nn.Conv2d) or conv.stride != (1, 1) or conv.kernel_size[0] != conv.kernel_size[1]:
+        return
+    if in_channels * conv.kernel_size[0] * conv.kernel_size[1] > MAX_PATCH_SIZE:
+        return
+    if before is None:
+        pad_h, pad_w = int(conv.padding[0]), int(conv.padding[1])
+        pad_input: Padding = (pad_w, pad_w, pad_h, pad_h)
+    else:
+        pad_input = _sides(before)
+        layers[0] = nn.Identity()  # PatchConv2d pads its input itself
+    pad_output: Padding = (0, 0, 0, 0)
+    after = layers[index + 2] if index + 2 < len(layers) else None  # the layer after the activation
+    if isinstance(after, nn.ZeroPad2d) and issubclass(activation_fn, ZERO_PRESERVING_ACTIVATIONS):
+        pad_output = _sides(after)
+        layers[index + 2] = nn.Identity()
+    layers[index] = PatchConv2d.from_conv(conv, pad_input, pad_output)
+
+
+def _sides(pad: nn.ZeroPad2d) -> Padding:
+    left, right, top, bottom = pad.padding
+    return int(left), int(right), int(top), int(bottom)
 
 
 #: The paper's encoder trunk: Conv 8 (2x2), Conv 16 (2x2), MaxPool 2, Conv 32 (3x3), MaxPool 3.
@@ -218,20 +259,6 @@ def check_action_space(action_space: spaces.Space) -> None:
 def _conv_output_shape(net: nn.Module, shape: tuple[int, ...]) -> tuple[int, ...]:
     with th.no_grad():
         return tuple(net(th.zeros(1, *shape)).shape[1:])
-
-
-class _ToContiguous(th.autograd.Function):
-    """``x.contiguous()`` (NCHW) whose backward returns the gradient channels-last, the layout of ``x``, so that the
-    backward of the convolutions and poolings before it stays channels-last too (plain ``contiguous`` hands them an
-    NCHW gradient, and each layer converts it)."""
-
-    @staticmethod
-    def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
-        return x.contiguous()
-
-    @staticmethod
-    def backward(ctx: Any, grad: th.Tensor) -> th.Tensor:
-        return grad.contiguous(memory_format=th.channels_last)
 
 
 #: Number of features of a vector abstract state when neither ``latent_dim`` nor ``features_dim`` is given.
@@ -329,7 +356,7 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
         spec = encoder_trunk(convs)
         if convs in (None, "paper") and min(shape[1:]) < 6:
             raise ValueError(f"observation_space: images must be at least 6x6 for the encoder's poolings, got shape {shape}")
-        trunk = conv_stack(shape[0], spec)
+        trunk = conv_stack(shape[0], spec, patch_first=True)
         try:
             trunk_shape = _conv_output_shape(trunk, shape)
         except RuntimeError as error:  # a kernel larger than the (reduced) image
@@ -370,7 +397,7 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
     def forward(self, observations: th.Tensor) -> th.Tensor:
         features = self.trunk(observations * 2.0 - 1.0)
         if self.latent_channels is None:  # the dense head reads the features in NCHW order
-            features = _ToContiguous.apply(features)
+            features = ToContiguous.apply(features)
         return self.head(features)
 
 

@@ -203,7 +203,7 @@ def test_crar_encoder_with_natures_strided_convolutions():
     assert structured.latent_shape == (3, 7, 7)
     # the paper's trunk is the default, unchanged
     default = CRARCnnEncoder(space)
-    assert [type(m).__name__ for m in default.trunk][:3] == ["ZeroPad2d", "Conv2d", "Tanh"]
+    assert [type(m).__name__ for m in default.trunk][:3] == ["Identity", "PatchConv2d", "Tanh"]
     assert all(conv.stride == (1, 1) for conv in default.trunk if isinstance(conv, nn.Conv2d))
     custom = CRARCnnEncoder(space, convs=[(4, 3, 2), (8, 3), "pool2"])
     assert custom.trunk[0].stride == (2, 2)

@@ -119,7 +119,9 @@ def test_encoder_runs_channels_last_and_pools_before_tanh():
     trunk = model.policy.encoder.trunk
     assert all(m.weight.is_contiguous(memory_format=th.channels_last) for m in trunk if isinstance(m, th.nn.Conv2d))
     kinds = [type(m).__name__ for m in trunk]
-    assert kinds == ["ZeroPad2d", "Conv2d", "Tanh", "ZeroPad2d", "Conv2d", "MaxPool2d", "Tanh", "Conv2d", "MaxPool2d", "Tanh"]
+    # the first convolution is a product over patches that also makes the second one's zero padding
+    pool = "WindowMaxPool2d"
+    assert kinds == ["Identity", "PatchConv2d", "Tanh", "Identity", "Conv2d", pool, "Tanh", "Conv2d", pool, "Tanh"]
 
 
 def test_stop_gradient_next_keeps_e_next_out_of_the_graph():
