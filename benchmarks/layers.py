@@ -58,11 +58,11 @@ def describe(module: th.nn.Module) -> str:
     A layer's name, with channels and kernel for a convolution.
 
     :param module: the layer
-    :return: e.g. ``Conv2d 8→16, 2×2``
+    :return: e.g. ``Conv2d 8→16, 2×2`` (``PatchConv2d 1→8, 2×2`` for the product over patches)
     """
     if isinstance(module, th.nn.Conv2d):
         height, width = module.kernel_size
-        return f"Conv2d {module.in_channels}→{module.out_channels}, {height}×{width}"
+        return f"{type(module).__name__} {module.in_channels}→{module.out_channels}, {height}×{width}"
     return type(module).__name__
 
 
@@ -96,7 +96,7 @@ def measure(batch: int, repeats: int) -> tuple[list[Layer], float]:
             for parameter in module.parameters():
                 parameter.grad = None
             output = module(x)
-            if output.requires_grad:
+            if output.requires_grad and output is not x:  # an nn.Identity has no backward of its own
                 output.backward(gradient)
 
         flops, _ = count_flops(forward_backward)
