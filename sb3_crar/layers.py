@@ -33,7 +33,7 @@ class PatchConv2d(nn.Conv2d):
 
     oneDNN's convolution runs far below the memory bandwidth when each output reads only a few input values (the
     paper's first layer: 1 channel, 2x2 kernel); a product over the patches (one strided copy per kernel element,
-    then one matrix product) is several times faster, and its output is channels-last by construction.
+    then one matrix product) is faster, and its output is channels-last by construction.
     ``pad_output`` writes zeros around the output, bias included, so that a following activation with f(0) = 0
     (tanh, ReLU) hands the next convolution its zero-padded input without the copy of a ``ZeroPad2d``.
 
@@ -102,7 +102,7 @@ class PatchConv2d(nn.Conv2d):
                 for j in range(kw):
                     inside[(c * kh + i) * kw + j] = x[:, c, i : i + rows, j : j + cols]
         # the weights as a row-major (size, out_channels) matrix: the product's weight gradient is then computed as
-        # patches @ grad, a fast product (for a transposed one, autograd computes (grad^T @ patches^T)^T, ~10x slower)
+        # patches @ grad, a fast product (for a transposed one, autograd computes (grad^T @ patches^T)^T, much slower)
         weight = self.weight.reshape(self.out_channels, -1).t()
         if self.bias is not None:
             inside[-1] = 1.0
@@ -117,8 +117,8 @@ class WindowMaxPool2d(nn.MaxPool2d):
     """
     ``nn.MaxPool2d(kernel_size)`` (stride = kernel size, no padding). Without gradient (the target encoder, acting,
     planning), on a channels-last input, the k x k windows are reduced by k² - 1 elementwise maxima of strided views
-    of the NHWC data: the same values, several times faster than ``max_pool2d``, which loops over each window and
-    records the index of its maximum. With gradient it is ``F.max_pool2d``, whose backward gives the gradient of a
+    of the NHWC data: the same values, without ``max_pool2d``'s loop over each window and the index of its maximum
+    that it records. With gradient it is ``F.max_pool2d``, whose backward gives the gradient of a
     window to its first maximum (elementwise maxima would split it between tied values).
 
     :param kernel_size: the window's height and width, and the stride
