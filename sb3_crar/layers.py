@@ -37,15 +37,16 @@ class PatchConv2d(nn.Conv2d):
     ``pad_output`` writes zeros around the output, bias included, so that a following activation with f(0) = 0
     (tanh, ReLU) hands the next convolution its zero-padded input without the copy of a ``ZeroPad2d``.
 
-    The parameters are those of ``nn.Conv2d(in_channels, out_channels, kernel_size)`` (same names, shapes and
-    initialisation), so state dicts and seeded initial weights do not change.
+    The parameters are those of ``nn.Conv2d(in_channels, out_channels, kernel_size, bias=bias)``: the same names and
+    shapes, drawn from the random number generator as that layer draws them, so state dicts and seeded initial
+    weights do not change.
 
     :param in_channels: input channels
     :param out_channels: output channels
     :param kernel_size: kernel height and width
     :param pad_input: zero padding of the input ``(left, right, top, bottom)``
     :param pad_output: zeros around the output ``(left, right, top, bottom)``
-    :param device: where the parameters are created
+    :param bias: whether the convolution has a bias
     """
 
     def __init__(
@@ -55,27 +56,11 @@ class PatchConv2d(nn.Conv2d):
         kernel_size: int,
         pad_input: Padding = (0, 0, 0, 0),
         pad_output: Padding = (0, 0, 0, 0),
-        device: th.device | str | None = None,
+        bias: bool = True,
     ):
-        super().__init__(in_channels, out_channels, kernel_size, device=device)
+        super().__init__(in_channels, out_channels, kernel_size, bias=bias)
         self.pad_input = pad_input
         self.pad_output = pad_output
-
-    @classmethod
-    def from_conv(cls, conv: nn.Conv2d, pad_input: Padding, pad_output: Padding = (0, 0, 0, 0)) -> "PatchConv2d":
-        """
-        The same convolution, with the parameters of ``conv`` (shared, not copied; the random number generator is not
-        drawn from, so a seeded network keeps its initial weights).
-
-        :param conv: a stride-1, ungrouped ``nn.Conv2d`` of square kernel (its own padding is replaced by ``pad_input``)
-        :param pad_input: zero padding of the input ``(left, right, top, bottom)``
-        :param pad_output: zeros around the output ``(left, right, top, bottom)``
-        :return: the new module
-        """
-        kernel = conv.kernel_size[0]
-        module = nn.utils.skip_init(cls, conv.in_channels, conv.out_channels, kernel, pad_input, pad_output)
-        module.weight, module.bias = conv.weight, conv.bias
-        return module
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, pad_input={self.pad_input}, pad_output={self.pad_output}"
@@ -92,10 +77,11 @@ class PatchConv2d(nn.Conv2d):
         # one row of the patch matrix per input value of a kernel position (channel-major, as the weight is
         # flattened), zero where the output is padded; the last row is the bias's 1
         patches = x.new_empty(shape)
-        patches[:, :, :top].zero_()
-        patches[:, :, top + rows :].zero_()
-        patches[:, :, :, :left].zero_()
-        patches[:, :, :, left + cols :].zero_()
+        if any(self.pad_output):  # the zero border (four small operations fewer per call without one)
+            patches[:, :, :top].zero_()
+            patches[:, :, top + rows :].zero_()
+            patches[:, :, :, :left].zero_()
+            patches[:, :, :, left + cols :].zero_()
         inside = patches[:, :, top : top + rows, left : left + cols]
         for c in range(channels):
             for i in range(kh):

@@ -26,7 +26,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_crar.layers import MAX_PATCH_SIZE, Padding, PatchConv2d, ToContiguous, WindowMaxPool2d
+from sb3_crar.layers import MAX_PATCH_SIZE, PatchConv2d, ToContiguous, WindowMaxPool2d
 from sb3_crar.planning import MAX_PLANNING_NODES, check_planning_tree, plan
 
 #: Hidden layer sizes of the dense parts, from the paper's appendix.
@@ -169,6 +169,7 @@ def conv_stack(
     """
     layers: list[nn.Module] = []
     channels = in_channels
+    zero_preserving = issubclass(activation_fn, ZERO_PRESERVING_ACTIVATIONS)
     for item in spec:
         if isinstance(item, str):
             pool = WindowMaxPool2d(int(item.removeprefix("pool")))
@@ -184,48 +185,26 @@ def conv_stack(
             channels = out
         else:
             out, kernel = item
-            if kernel % 2 == 0:  # "same" padding of an even kernel: one more row/column after than before
-                before = (kernel - 1) // 2
-                layers.append(nn.ZeroPad2d((before, kernel - 1 - before, before, kernel - 1 - before)))
-                layers += [nn.Conv2d(channels, out, kernel), activation_fn()]
+            before = (kernel - 1) // 2  # "same" padding: an even kernel has one more row/column after than before
+            padding = (before, kernel - 1 - before, before, kernel - 1 - before)
+            even = kernel % 2 == 0
+            if patch_first and not layers and channels * kernel * kernel <= MAX_PATCH_SIZE:
+                # it draws the initial weights nn.Conv2d would draw, and pads its input itself (an even kernel keeps
+                # the index of the ZeroPad2d, so that the convolution's index does not change)
+                layers += [nn.Identity()] * even + [PatchConv2d(channels, out, kernel, padding), activation_fn()]
+            elif even and len(layers) >= 2 and isinstance(layers[-2], PatchConv2d) and zero_preserving:
+                layers[-2].pad_output = padding  # the convolution before the activation makes this zero padding
+                layers += [nn.Identity(), nn.Conv2d(channels, out, kernel), activation_fn()]
+            elif even:
+                layers += [nn.ZeroPad2d(padding), nn.Conv2d(channels, out, kernel), activation_fn()]
             else:
                 layers += [nn.Conv2d(channels, out, kernel, padding=kernel // 2), activation_fn()]
             channels = out
-    if patch_first:
-        _patch_first_convolution(layers, in_channels, activation_fn)
     return nn.Sequential(*layers)
 
 
 #: Activations with f(0) = 0: a zero padding before them is a zero padding after them.
 ZERO_PRESERVING_ACTIVATIONS: tuple[type[nn.Module], ...] = (nn.Tanh, nn.ReLU, nn.ELU, nn.LeakyReLU, nn.Identity)
-
-
-def _patch_first_convolution(layers: list[nn.Module], in_channels: int, activation_fn: type[nn.Module]) -> None:
-    """Replace, in place, the first convolution of ``layers`` by a :class:`PatchConv2d` (see :func:`conv_stack`)."""
-    before = layers[0] if isinstance(layers[0], nn.ZeroPad2d) else None
-    index = 0 if before is None else 1
-    conv = layers[index]
-    if not isinstance(conv, nn.Conv2d) or conv.stride != (1, 1) or conv.kernel_size[0] != conv.kernel_size[1]:
-        return
-    if in_channels * conv.kernel_size[0] * conv.kernel_size[1] > MAX_PATCH_SIZE:
-        return
-    if before is None:
-        pad_h, pad_w = int(conv.padding[0]), int(conv.padding[1])
-        pad_input: Padding = (pad_w, pad_w, pad_h, pad_h)
-    else:
-        pad_input = _sides(before)
-        layers[0] = nn.Identity()  # PatchConv2d pads its input itself
-    pad_output: Padding = (0, 0, 0, 0)
-    after = layers[index + 2] if index + 2 < len(layers) else None  # the layer after the activation
-    if isinstance(after, nn.ZeroPad2d) and issubclass(activation_fn, ZERO_PRESERVING_ACTIVATIONS):
-        pad_output = _sides(after)
-        layers[index + 2] = nn.Identity()
-    layers[index] = PatchConv2d.from_conv(conv, pad_input, pad_output)
-
-
-def _sides(pad: nn.ZeroPad2d) -> Padding:
-    left, right, top, bottom = pad.padding
-    return int(left), int(right), int(top), int(bottom)
 
 
 #: The paper's encoder trunk: Conv 8 (2x2), Conv 16 (2x2), MaxPool 2, Conv 32 (3x3), MaxPool 3.

@@ -19,26 +19,31 @@ def _reference_conv(conv: nn.Conv2d, x: th.Tensor, pad_input, pad_output) -> th.
 @pytest.mark.parametrize("bias", [True, False])
 def test_patch_conv_matches_conv2d_and_its_gradients(in_channels: int, kernel: int, bias: bool):
     th.manual_seed(0)
-    conv = nn.Conv2d(in_channels, 5, kernel, bias=bias)
     pad_input, pad_output = (0, kernel - 1, 0, kernel - 1), (1, 0, 2, 1)
-    patch = PatchConv2d.from_conv(conv, pad_input, pad_output)
-    assert patch.weight is conv.weight and patch.bias is conv.bias
+    patch = PatchConv2d(in_channels, 5, kernel, pad_input, pad_output, bias=bias)
+    conv = nn.Conv2d(in_channels, 5, kernel, bias=bias)
+    conv.load_state_dict(patch.state_dict())  # the same parameter names and shapes
     x = th.rand(4, in_channels, 9, 7, requires_grad=True)
     expected, got = _reference_conv(conv, x, pad_input, pad_output), patch(x)
     assert got.shape == expected.shape == (4, 5, 9 + 3, 7 + 1)
     assert got.is_contiguous(memory_format=th.channels_last)
     th.testing.assert_close(got, expected)
     grad = th.randn_like(expected)
-    params = [x, conv.weight] + ([conv.bias] if bias else [])
-    for a, b in zip(th.autograd.grad(expected, params, grad), th.autograd.grad(got, params, grad), strict=True):
+    conv_params = [x, conv.weight] + ([conv.bias] if bias else [])
+    patch_params = [x, patch.weight] + ([patch.bias] if bias else [])
+    for a, b in zip(th.autograd.grad(expected, conv_params, grad), th.autograd.grad(got, patch_params, grad), strict=True):
         th.testing.assert_close(b, a)
 
 
-def test_patch_conv_draws_no_random_numbers():
+def test_patch_conv_draws_the_initial_weights_of_conv2d():
+    """From the same seed: the same weights as nn.Conv2d, and the random generator left in the same state."""
+    th.manual_seed(0)
     conv = nn.Conv2d(1, 8, 2)
     state = th.random.get_rng_state()
-    PatchConv2d.from_conv(conv, (0, 1, 0, 1))
+    th.manual_seed(0)
+    patch = PatchConv2d(1, 8, 2, (0, 1, 0, 1))
     assert th.equal(state, th.random.get_rng_state())
+    assert th.equal(patch.weight, conv.weight) and th.equal(patch.bias, conv.bias)
 
 
 def test_paper_trunk_with_patch_first_is_the_same_function():
