@@ -36,6 +36,8 @@ class PatchConv2d(nn.Conv2d):
     then one matrix product) is faster, and its output is channels-last by construction.
     ``pad_output`` writes zeros around the output, bias included, so that a following activation with f(0) = 0
     (tanh, ReLU) hands the next convolution its zero-padded input without the copy of a ``ZeroPad2d``.
+    It is meant for a network's first layer: its backward to the input (which observations do not need) sums one
+    full-size gradient per patch row, far slower than oneDNN's (``benchmarks/results/layers.md``, second table).
 
     The parameters are those of ``nn.Conv2d(in_channels, out_channels, kernel_size, bias=bias)``: the same names and
     shapes, drawn from the random number generator as that layer draws them, so state dicts and seeded initial

@@ -129,8 +129,15 @@ def test_layer_table_covers_every_layer_of_the_trunk(tmp_path):
         timeout=120,
     )
     assert completed.returncode == 0, completed.stderr[-3000:]
-    rows = [line for line in output.read_text().splitlines() if line.startswith("| ") and line[2].isdigit()]
+    layers, algorithms = output.read_text().split("## Each convolution with each algorithm PyTorch offers")
+    rows = [line for line in layers.splitlines() if line.startswith("| ") and line[2].isdigit()]
     assert len(rows) == 10  # pad, conv, tanh, pad, conv, pool, tanh, conv, pool, tanh
     assert sum("Conv2d" in row for row in rows) == 3 and all(" ms" not in row for row in rows)
     convs = [row.split(" | ")[6] for row in rows if "Conv2d" in row]  # GFLOP, counted: forward and backward
     assert all(float(cell) > 0 for cell in convs)
+    # each convolution with each algorithm: oneDNN in both layouts, im2col + GEMM in both, PatchConv2d, NNPACK
+    cells = [line.strip("| ").split(" | ") for line in algorithms.splitlines() if line.startswith("| ") and "→" in line]
+    assert [row[0] for row in cells] == [shape for shape in ("1→8, 2×2", "8→16, 2×2", "16→32, 3×3") for _ in range(6)]
+    for row in cells:
+        timed_backward = row[1] != "NNPACK"  # NNPACK's convolution has no backward of its own
+        assert (row[4] != "-") == timed_backward and (not timed_backward or float(row[4]) > 0), row
