@@ -112,7 +112,7 @@ def bench_steps(budget: Budget, baseline: str | None, threads: int, breakdown: b
     :param budget: sizes of the run
     :param baseline: a commit to compare with (None: this checkout only)
     :param threads: torch threads of each worker
-    :param breakdown: also profile where a step's time goes
+    :param breakdown: also time where a step's time goes, operator by operator
     :return: the section of the results
     """
     return bench_gradient_steps(
@@ -270,7 +270,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         help="where to write the results (default: benchmarks/results)",
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    parser.add_argument("--profile", action="store_true", help="add where a step's time goes (torch.profiler)")
+    parser.add_argument(
+        "--profile", action="store_true", help="add where a step's time goes (each operator timed: step.OperatorTimer)"
+    )
     parser.add_argument("--baseline", help="a commit of this repository to time side by side, e.g. ed6c3d9")
     parser.add_argument(
         "--sections",

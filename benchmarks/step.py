@@ -25,11 +25,14 @@ import subprocess
 import sys
 import tarfile
 import time
+from collections import defaultdict
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from io import BytesIO
 from pathlib import Path
 from typing import Any
+
+from torch.utils._python_dispatch import TorchDispatchMode
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE_DIR = ROOT / "benchmarks" / ".baseline"
@@ -40,15 +43,39 @@ PROTOCOL = "@step-worker "
 #: Square matrix size of the GEMM rate measurement.
 GEMM_SIZE = 512
 
-#: Operator groups of the time breakdown (first match wins; the rest is "other").
+#: Operator groups of the time breakdown, by ATen operator name (a trailing ``*``: a prefix); the rest is "other".
 OP_GROUPS: list[tuple[str, tuple[str, ...]]] = [
     ("convolution backward", ("convolution_backward",)),
-    ("convolution forward", ("mkldnn_convolution", "_convolution", "conv2d", "convolution")),
-    ("max-pooling", ("max_pool2d",)),
-    ("tanh", ("tanh",)),
-    ("dense layers (mm, addmm)", ("addmm", "aten::mm", "aten::bmm")),
-    ("memory (copy, fill, zero, pad)", ("copy_", "fill_", "zero_", "constant_pad_nd", "cat", "_to_copy", "empty")),
-    ("optimizer and clipping", ("RMSprop", "Optimizer", "_foreach", "linalg_vector_norm", "addcdiv", "addcmul")),
+    ("convolution forward", ("convolution",)),
+    # maximum: layers.WindowMaxPool2d without gradient (the target encoder)
+    ("max-pooling", ("max_pool2d_with_indices", "max_pool2d_with_indices_backward", "maximum")),
+    ("tanh", ("tanh", "tanh_backward")),
+    ("matrix products (dense layers, first convolution)", ("mm", "addmm", "bmm")),
+    ("memory (copy, fill, pad, cat)", ("copy_", "fill_", "zero_", "constant_pad_nd", "cat", "stack", "_to_copy", "clone")),
+    ("optimizer and clipping", ("_foreach*", "linalg_vector_norm")),
+    # each a dispatch of its own (a few microseconds), many of them made by the autograd engine
+    (
+        "views (no data moved)",
+        (
+            "t",
+            "transpose",
+            "detach",
+            "view",
+            "_unsafe_view",
+            "slice",
+            "select",
+            "permute",
+            "unsqueeze",
+            "squeeze",
+            "expand",
+            "as_strided",
+            "alias",
+            "split",
+            "split_with_sizes",
+            "unflatten",
+            "lift_fresh",
+        ),
+    ),
 ]
 
 
@@ -181,25 +208,60 @@ def _timed(fn: Any) -> float:
     return time.perf_counter() - start
 
 
-def breakdown(model: Any, gradient_steps: int) -> dict[str, float]:
+def op_group(name: str) -> str:
     """
-    Share of a step's self CPU time per operator group (:data:`OP_GROUPS`), from ``torch.profiler``.
+    The :data:`OP_GROUPS` group of an ATen operator.
+
+    :param name: the operator's name, e.g. ``convolution_backward``
+    :return: its group, ``"other"`` if none
+    """
+    for group, names in OP_GROUPS:
+        if any(name == n or (n.endswith("*") and name.startswith(n[:-1])) for n in names):
+            return group
+    return "other"
+
+
+def breakdown(model: Any, gradient_steps: int) -> dict[str, Any]:
+    """
+    Where a step's time goes: every ATen operator call of ``gradient_steps`` steps timed around the call
+    (:class:`OperatorTimer`), summed per operator group (:data:`OP_GROUPS`).
 
     :param model: a model ready to train
-    :param gradient_steps: steps profiled
-    :return: group -> fraction of the profiled time
+    :param gradient_steps: steps timed
+    :return: ``shares``: group -> fraction of the operators' summed time; ``operators_ms_per_step``: that sum per step
     """
-    from torch.profiler import ProfilerActivity, profile
-
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
+    timer = OperatorTimer()
+    with timer:
         model.train(gradient_steps=gradient_steps, batch_size=BATCH_SIZE)
     totals: dict[str, float] = {name: 0.0 for name, _ in OP_GROUPS}
     totals["other"] = 0.0
-    for event in prof.key_averages():
-        group = next((name for name, keys in OP_GROUPS if any(k in event.key for k in keys)), "other")
-        totals[group] += event.self_cpu_time_total
+    for name, seconds in timer.seconds.items():
+        totals[op_group(name)] += seconds
     total = sum(totals.values()) or 1.0
-    return {name: value / total for name, value in totals.items()}
+    return {
+        "shares": {name: value / total for name, value in totals.items()},
+        "operators_ms_per_step": 1000.0 * total / gradient_steps,
+    }
+
+
+class OperatorTimer(TorchDispatchMode):
+    """
+    Wall time of every ATen operator called in the block, summed per operator name (``perf_counter`` around each
+    call; the operators an operator calls inside are part of its time). It sees the operators where they run, below
+    autograd, the backward pass's included. ``torch.profiler`` attributes a step's time less faithfully on this CPU:
+    its self time of the 8→16 convolution's forward pass is about three times what this timer and module hooks
+    measure. The timer's own cost (a Python call per operator) is outside the sums.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    def __torch_dispatch__(self, func: Any, types: Any, args: Any = (), kwargs: Any = None) -> Any:
+        start = time.perf_counter()
+        out = func(*args, **(kwargs or {}))
+        self.seconds[func.overloadpacket.__name__] += time.perf_counter() - start
+        return out
 
 
 def worker_main() -> None:
@@ -336,7 +398,7 @@ def bench_gradient_steps(
     :param separate_envs: environments with a ``loss_mode="separate"`` row
     :param threads: torch threads of each worker
     :param baseline: a commit to compare with (None: this checkout only)
-    :param breakdown_steps: if > 0, profile this many steps of every row of this checkout for the time breakdown
+    :param breakdown_steps: if > 0, time the operators of this many steps of every CRAR row of this checkout
     :return: the section of the results
     """
     configs = step_configs(separate_envs)
@@ -417,7 +479,8 @@ def bench_gradient_steps(
                 ),
                 "samples_ms_per_step": samples["new"][label],
                 "baseline_samples_ms_per_step": samples.get("baseline", {}).get(label),
-                "time_breakdown": shares.get(label),
+                "time_breakdown": shares[label]["shares"] if label in shares else None,
+                "operators_ms_per_step": shares[label]["operators_ms_per_step"] if label in shares else None,
             }
         )
     return {
@@ -481,14 +544,18 @@ def markdown_table(section: dict[str, Any]) -> list[str]:
         groups = list(shares[0]["time_breakdown"])
         lines += [
             "",
-            f"Where a step's time goes (share of self CPU time, `torch.profiler`, {section['breakdown_steps']} steps "
-            "of each row of this checkout):",
+            f"Where a step's time goes: {section['breakdown_steps']} steps of each row of this checkout, every ATen "
+            "operator call timed around the call (`step.OperatorTimer`, below autograd, the backward pass included), "
+            "share of the operators' summed time per group (`step.OP_GROUPS`); the last columns compare that sum per "
+            "step with the row's median step time above (the rest is Python, autograd's bookkeeping, and noise).",
             "",
-            "| row | " + " | ".join(groups) + " |",
-            "|---|" + "---:|" * len(groups),
+            "| row | " + " | ".join(groups) + " | operators' sum, ms / step | ms / step |",
+            "|---|" + "---:|" * (len(groups) + 2),
         ]
         for r in shares:
-            lines.append(f"| {r['label']} | " + " | ".join(f"{100 * r['time_breakdown'][g]:.0f} %" for g in groups) + " |")
+            cells = [f"{100 * r['time_breakdown'][g]:.0f} %" for g in groups]
+            cells += [f"{r['operators_ms_per_step']:.1f}", f"{r['ms_per_step']:.1f}"]
+            lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
     return lines
 
 

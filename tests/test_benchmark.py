@@ -141,3 +141,22 @@ def test_layer_table_covers_every_layer_of_the_trunk(tmp_path):
     for row in cells:
         timed_backward = row[1] != "NNPACK"  # NNPACK's convolution has no backward of its own
         assert (row[4] != "-") == timed_backward and (not timed_backward or float(row[4]) > 0), row
+
+
+def test_operator_timer_times_forward_and_backward_operators(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import torch as th
+    from step import OP_GROUPS, OperatorTimer, op_group
+
+    weight = th.randn(8, 1, 2, 2, requires_grad=True)
+    timer = OperatorTimer()
+    with timer:
+        out = th.tanh(th.nn.functional.conv2d(th.randn(2, 1, 6, 6), weight))
+        out.sum().backward()
+    assert weight.grad is not None and weight.grad.abs().sum() > 0  # the block computed what it computes without it
+    assert {"convolution", "convolution_backward", "tanh", "tanh_backward"} <= set(timer.seconds)
+    assert all(seconds >= 0 for seconds in timer.seconds.values())
+    groups = {name for name, _ in OP_GROUPS}
+    assert op_group("convolution_backward") == "convolution backward" and op_group("convolution") == "convolution forward"
+    assert op_group("_foreach_addcdiv_") == "optimizer and clipping" and op_group("t") == "views (no data moved)"
+    assert op_group("mse_loss") == "other" and {op_group(name) for name in timer.seconds} <= groups | {"other"}
