@@ -266,6 +266,19 @@ def forward_backward(layer: Callable[[th.Tensor], th.Tensor], x: th.Tensor, grad
     layer(x).backward(gradient)
 
 
+def rate_cells(gflop: float, forward_backward_ms: float | None, gemm: float) -> list[str]:
+    """
+    The GFLOP/s and share-of-GEMM cells of a measurement.
+
+    :param gflop: its FLOPs (0: none counted)
+    :param forward_backward_ms: its forward and backward time (None: not measured)
+    :param gemm: the process's GEMM rate, GFLOP/s
+    :return: the two cells, ``-`` where there is no rate
+    """
+    rate = gflop / (forward_backward_ms / 1000.0) if gflop > 0 and forward_backward_ms else None
+    return [fmt(rate, 1), "-" if rate is None else f"{100 * rate / gemm:.0f} %"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batch", type=int, default=64, help="images per call (default 64: s and s' of a batch of 32)")
@@ -279,22 +292,19 @@ def main() -> None:
     algorithms = measure_algorithms(inputs, args.repeats)
     gemm = gemm_gflops()
     total = sum(row.forward_backward_ms for row in rows)
-    cells = []
-    for row in rows:
-        rate = row.gflop / (row.forward_backward_ms / 1000.0) if row.gflop > 0 else None
-        cells.append(
-            [
-                str(row.index),
-                row.layer,
-                row.input,
-                fmt(row.forward_ms),
-                fmt(row.forward_backward_ms),
-                f"{100 * row.forward_backward_ms / total:.0f} %",
-                fmt(row.gflop, 3) if row.gflop > 0 else "-",
-                fmt(rate, 1),
-                "-" if rate is None else f"{100 * rate / gemm:.0f} %",
-            ]
-        )
+    cells = [
+        [
+            str(row.index),
+            row.layer,
+            row.input,
+            fmt(row.forward_ms),
+            fmt(row.forward_backward_ms),
+            f"{100 * row.forward_backward_ms / total:.0f} %",
+            fmt(row.gflop, 3) if row.gflop > 0 else "-",
+            *rate_cells(row.gflop, row.forward_backward_ms, gemm),
+        ]
+        for row in rows
+    ]
     columns = [
         ("#", "r"),
         ("layer", "l"),
@@ -306,20 +316,17 @@ def main() -> None:
         ("GFLOP/s", "r"),
         ("of GEMM", "r"),
     ]
-    algorithm_cells = []
-    for algo in algorithms:
-        rate = None if algo.forward_backward_ms is None else algo.gflop / (algo.forward_backward_ms / 1000.0)
-        algorithm_cells.append(
-            [
-                algo.layer,
-                algo.algorithm,
-                algo.layout,
-                fmt(algo.forward_ms),
-                fmt(algo.forward_backward_ms),
-                fmt(rate, 1),
-                "-" if rate is None else f"{100 * rate / gemm:.0f} %",
-            ]
-        )
+    algorithm_cells = [
+        [
+            algo.layer,
+            algo.algorithm,
+            algo.layout,
+            fmt(algo.forward_ms),
+            fmt(algo.forward_backward_ms),
+            *rate_cells(algo.gflop, algo.forward_backward_ms, gemm),
+        ]
+        for algo in algorithms
+    ]
     algorithm_columns = [
         ("convolution", "l"),
         ("algorithm", "l"),

@@ -250,7 +250,8 @@ class OperatorTimer(TorchDispatchMode):
     call; the operators an operator calls inside are part of its time). It sees the operators where they run, below
     autograd, the backward pass's included. ``torch.profiler`` attributes a step's time less faithfully on this CPU:
     its self time of the 8→16 convolution's forward pass is about three times what this timer and module hooks
-    measure. The timer's own cost (a Python call per operator) is outside the sums.
+    measure. Each call's time includes the timer's own cost (the operator is called again from Python: a few
+    microseconds), which matters for small operators only.
     """
 
     def __init__(self) -> None:
@@ -547,7 +548,9 @@ def markdown_table(section: dict[str, Any]) -> list[str]:
             f"Where a step's time goes: {section['breakdown_steps']} steps of each row of this checkout, every ATen "
             "operator call timed around the call (`step.OperatorTimer`, below autograd, the backward pass included), "
             "share of the operators' summed time per group (`step.OP_GROUPS`); the last columns compare that sum per "
-            "step with the row's median step time above (the rest is Python, autograd's bookkeeping, and noise).",
+            "step with the row's median step time above. Each call's time includes the timer's own cost (a call from "
+            "Python, microseconds), which overstates the groups of many small calls (views, the optimizer's "
+            "per-tensor loops, other) and can make the sum exceed the step.",
             "",
             "| row | " + " | ".join(groups) + " | operators' sum, ms / step | ms / step |",
             "|---|" + "---:|" * (len(groups) + 2),
