@@ -248,10 +248,10 @@ class OperatorTimer(TorchDispatchMode):
     """
     Wall time of every ATen operator called in the block, summed per operator name (``perf_counter`` around each
     call; the operators an operator calls inside are part of its time). It sees the operators where they run, below
-    autograd, the backward pass's included. ``torch.profiler`` attributes a step's time less faithfully on this CPU:
-    its self time of the 8→16 convolution's forward pass is about three times what this timer and module hooks
-    measure. Each call's time includes the timer's own cost (the operator is called again from Python: a few
-    microseconds), which matters for small operators only.
+    autograd, the backward pass's included. ``torch.profiler``'s self times, which the table used before, split an
+    operator's inner calls into other groups (``max_pool2d``'s backward zero-fill counted as memory traffic); here
+    each operator's whole time is charged to it. Each call's time includes the timer's own cost (the operator is
+    called again from Python: a few microseconds), which matters for small operators only.
     """
 
     def __init__(self) -> None:
