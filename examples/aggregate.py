@@ -212,9 +212,19 @@ def _seeded(seed: int) -> Iterator[None]:
 
 
 def _mean_and_iqm(scores: np.ndarray) -> np.ndarray:
-    from rliable import metrics
+    """
+    rliable's ``aggregate_mean`` and ``aggregate_iqm`` of ``(runs, tasks)`` scores, computed as they compute them
+    (the IQM: ``scipy.stats.trim_mean(scores, 0.25, axis=None)``'s partition and mean, the same numbers) without
+    SciPy's per-call argument handling, which made the bootstrap's 2000 calls per interval most of an aggregation's
+    time (``tests/test_aggregate.py`` checks the values against rliable's).
 
-    return np.array([metrics.aggregate_mean(scores), metrics.aggregate_iqm(scores)])
+    :param scores: a bootstrap sample, ``(runs, tasks)``
+    :return: ``[mean, IQM]``
+    """
+    flat = np.asarray(scores, dtype=float).ravel()
+    cut = int(0.25 * flat.size)
+    middle = np.partition(flat, (cut, flat.size - cut - 1))[cut : flat.size - cut]
+    return np.array([np.mean(np.mean(scores, axis=0)), np.mean(middle)])
 
 
 def interval_estimates(values: list[float], reps: int = 2000, seed: int = 0) -> dict[str, Any]:

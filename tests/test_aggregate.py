@@ -144,6 +144,16 @@ def test_fast_probability_of_improvement_matches_rliable():
     assert aggregate.fast_probability_of_improvement(x, x.copy()) == pytest.approx(0.5)
 
 
+def test_mean_and_iqm_are_rliables():
+    from rliable import metrics
+
+    rng = np.random.default_rng(0)
+    for shape in ((1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (7, 1), (10, 1), (5, 3)):
+        for scores in (rng.standard_normal(shape), rng.integers(0, 3, shape).astype(float)):  # ties too
+            mean, iqm = aggregate._mean_and_iqm(scores)
+            assert mean == metrics.aggregate_mean(scores) and iqm == metrics.aggregate_iqm(scores), (shape, scores)
+
+
 def test_a_single_seed_never_separates(tmp_path):
     result = aggregate.aggregate(_write_runs(tmp_path / "key_maze", seeds=[0]), reps=REPS)
     assert result["policies"]["crar_D3"]["final_score"]["n"] == 1
