@@ -82,17 +82,16 @@ def describe(module: th.nn.Module) -> str:
     return type(module).__name__
 
 
-def measure(batch: int, repeats: int) -> tuple[list[Layer], float, list[th.Tensor]]:
+def measure(encoder: CRARCnnEncoder, batch: int, repeats: int) -> tuple[list[Layer], float, list[th.Tensor]]:
     """
     Time every layer of the key maze's encoder trunk, then the whole encoder.
 
+    :param encoder: the key maze's encoder
     :param batch: images per call
     :param repeats: timed calls per measurement
     :return: one row per layer, the whole encoder's forward and backward time (ms), and the trunk's input and each
         layer's output
     """
-    th.manual_seed(0)
-    encoder = CRARCnnEncoder(spaces.Box(0, 1, (1, 48, 48), np.float32))
     images = th.rand(batch, 1, 48, 48).contiguous(memory_format=th.channels_last)
     inputs = [images * 2.0 - 1.0]
     with th.no_grad():
@@ -148,16 +147,15 @@ class Algorithm:
     gflop: float
 
 
-def measure_algorithms(inputs: list[th.Tensor], repeats: int) -> list[Algorithm]:
+def measure_algorithms(encoder: CRARCnnEncoder, inputs: list[th.Tensor], repeats: int) -> list[Algorithm]:
     """
     Time each convolution of the trunk with each algorithm PyTorch offers (:func:`time_algorithms`).
 
+    :param encoder: the encoder :func:`measure` timed
     :param inputs: the trunk's input and each layer's output, from :func:`measure`
     :param repeats: timed calls per measurement
     :return: one row per layer and algorithm
     """
-    th.manual_seed(0)
-    encoder = CRARCnnEncoder(spaces.Box(0, 1, (1, 48, 48), np.float32))
     convolutions = [(index, module) for index, module in enumerate(encoder.trunk) if isinstance(module, th.nn.Conv2d)]
     rows: list[Algorithm] = []
     for position, (index, conv) in enumerate(convolutions):
@@ -185,12 +183,6 @@ def time_algorithms(conv: th.nn.Conv2d, unpadded: th.Tensor, input_gradient: boo
         padding, x0, conv_padding = (pad_w, pad_w, pad_h, pad_h), unpadded, [pad_h, pad_w]
     weight0, bias0 = conv.weight.detach(), None if conv.bias is None else conv.bias.detach()
     gradient = th.randn_like(th.nn.functional.conv2d(x0, weight0, bias0, padding=conv_padding))
-
-    def reference() -> None:
-        x, weight = x0.clone().requires_grad_(input_gradient), weight0.clone().requires_grad_()
-        th.nn.functional.conv2d(x, weight, bias0, padding=conv_padding).backward(gradient)
-
-    gflop = count_flops(reference)[0] / 1e9
     # (algorithm, layout, input, layer, oneDNN enabled)
     variants: list[tuple[str, str, th.Tensor, Callable[[th.Tensor], th.Tensor], bool]] = []
     for name, layout, onednn in ALGORITHMS:
@@ -210,6 +202,8 @@ def time_algorithms(conv: th.nn.Conv2d, unpadded: th.Tensor, input_gradient: boo
             True,
         )
     )
+    _, _, x, layer, _ = variants[0]  # the FLOPs of training's computation (oneDNN, channels-last)
+    gflop = count_flops(partial(forward_backward, layer, x, gradient, input_gradient))[0] / 1e9
     kernel_height, kernel_width = conv.kernel_size
     shape = f"{conv.in_channels}→{conv.out_channels}, {kernel_height}×{kernel_width}"
     rows = []
@@ -288,8 +282,10 @@ def main() -> None:
     th.set_num_threads(1)
     keep_freed_memory()  # as CRAR does when it sets up a model
     machine = machine_description()
-    rows, whole, inputs = measure(args.batch, args.repeats)
-    algorithms = measure_algorithms(inputs, args.repeats)
+    th.manual_seed(0)
+    encoder = CRARCnnEncoder(spaces.Box(0, 1, (1, 48, 48), np.float32))
+    rows, whole, inputs = measure(encoder, args.batch, args.repeats)
+    algorithms = measure_algorithms(encoder, inputs, args.repeats)
     gemm = gemm_gflops()
     total = sum(row.forward_backward_ms for row in rows)
     cells = [
