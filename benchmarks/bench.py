@@ -3,7 +3,7 @@ Side-by-side performance benchmark of sb3-crar, in one process.
 
 Measures, against Stable-Baselines3 baselines where one exists:
 
-1. **Gradient step time** (``benchmarks/step.py``): ``CRAR.train()`` per gradient step (``loss_mode="sum"``, its
+1. **Gradient step time** (:mod:`benchmarks.step`): ``CRAR.train()`` per gradient step (``loss_mode="sum"``, its
    ``stop_gradient_next`` variant, and ``"separate"``) against ``DQN.train()`` with the same encoder module
    (``CRARCnnEncoder``) and the same Q head (dense 20, 50, 20, tanh), batch 32, RMSprop, on Catcher (36x36, 3-D
    abstract state) and KeyMaze (48x48, 3-D abstract state, plus CRAR's structured 3x8x8 abstract state), with
@@ -22,17 +22,17 @@ Measures, against Stable-Baselines3 baselines where one exists:
 4. **Replay buffer memory** for 2·10^5 key-maze transitions: logical size (``nbytes``) and resident size after
    filling it, with and without ``optimize_memory_usage``; and whether CRAR accepts ``optimize_memory_usage=True``.
 
-Each section is a module of ``benchmarks/`` (``step.py``, ``planning.py``, ``throughput.py``, ``memory.py``; shared
-helpers in ``helpers.py``); this driver runs them, checks the targets and writes the report. Results go to
+Each section is a module of the ``benchmarks`` package (``step``, ``planning``, ``throughput``, ``memory``; shared
+helpers in ``helpers``); this driver runs them, checks the targets and writes the report. Results go to
 ``<output-dir>/bench.json`` and ``<output-dir>/bench.md`` (a Markdown report whose header gives the
 machine, torch version, thread count and the exact command); the report ends with PASS/MISS per target.
 
 Usage::
 
-    python benchmarks/bench.py                 # full run (minutes; run it on a quiet machine)
-    python benchmarks/bench.py --quick         # CI-sized run, under a minute
-    python benchmarks/bench.py --threads 4 --output-dir /tmp/bench
-    python benchmarks/bench.py --baseline ed6c3d9 --profile   # old and new trees side by side, and the time breakdown
+    python -m benchmarks.bench                 # full run (minutes; run it on a quiet machine)
+    python -m benchmarks.bench --quick         # CI-sized run, under a minute
+    python -m benchmarks.bench --threads 4 --output-dir /tmp/bench
+    python -m benchmarks.bench --baseline ed6c3d9 --profile   # old and new trees side by side, and the time breakdown
 """
 
 import argparse
@@ -47,12 +47,12 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from helpers import BATCH_SIZE, GIB, SEED, Budget, machine_description, table, timed  # benchmarks/ is on sys.path
-from memory import FULL_BUFFER_TRANSITIONS, bench_memory, markdown_memory
-from planning import bench_planning, markdown_planning
-from step import bench_gradient_steps, markdown_table
-from throughput import bench_throughput, markdown_throughput
 
+from benchmarks.helpers import BATCH_SIZE, GIB, SEED, Budget, machine_description, table, timed
+from benchmarks.memory import FULL_BUFFER_TRANSITIONS, bench_memory, markdown_memory
+from benchmarks.planning import bench_planning, markdown_planning
+from benchmarks.step import bench_gradient_steps, markdown_table
+from benchmarks.throughput import bench_throughput, markdown_throughput
 from sb3_crar import CRAR
 
 #: The README's targets, by key. Checked (not asserted) at the end of the report, see :func:`evaluate_targets`.
@@ -104,7 +104,7 @@ QUICK = Budget(
 )
 
 
-# -- 1. gradient step time: benchmarks/step.py ---------------------------------------------------------------------------
+# -- 1. gradient step time: benchmarks.step ------------------------------------------------------------------------------
 def bench_steps(budget: Budget, baseline: str | None, threads: int, breakdown: bool) -> dict[str, Any]:
     """
     The gradient-step section (:func:`step.bench_gradient_steps`): each source tree in a worker process of its own.
@@ -293,7 +293,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     budget = QUICK if args.quick else FULL
     results: dict[str, Any] = {
         "meta": {
-            "command": shlex.join(["python", sys.argv[0] if argv is None else "benchmarks/bench.py", *argv_used]),
+            "command": shlex.join(["python", "-m", "benchmarks.bench", *argv_used]),
             "python_executable": sys.executable,
             "quick": args.quick,
             "threads": args.threads,

@@ -3,7 +3,6 @@ What the benchmark's sections share: the run's sizes (:class:`Budget`), the mach
 helpers, and the Markdown table writer.
 """
 
-import importlib.util
 import os
 import resource
 import statistics
@@ -11,16 +10,16 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, TypeVar
 
 from torch.utils.flop_counter import FlopCounterMode
+
+from examples.records import machine
 
 SEED = 0
 BATCH_SIZE = 32
 GIB = 1024**3
 T = TypeVar("T")
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass
@@ -63,20 +62,6 @@ class Budget:
     buffer_transitions: int
 
 
-def _examples_common() -> Any:
-    """
-    ``examples/common.py``, loaded from its file under a name of its own:
-    the one description of the machine that every result file records.
-
-    :return: the module
-    """
-    spec = importlib.util.spec_from_file_location("crar_examples_common", ROOT / "examples" / "common.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _read_first(path: str, key: str) -> str | None:
     """
     The value of the first ``key: value`` line of a ``/proc`` file.
@@ -98,14 +83,14 @@ def _read_first(path: str, key: str) -> str | None:
 
 def machine_description() -> dict[str, Any]:
     """
-    Describe the machine: CPU model, core count, memory, OS, Python, library versions (``examples/common.py``'s
-    ``machine()``) and the load at start.
+    Describe the machine: CPU model, core count, memory, OS, Python, library versions (what every result file of the
+    examples records, :func:`examples.records.machine`) and the load at start.
 
     :return: a JSON-serialisable description
     """
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     return {
-        **_examples_common().machine(),
+        **machine(),
         "memory_total": _read_first("/proc/meminfo", "MemTotal"),
         "load_average_at_start": None if load is None else [round(v, 2) for v in load],
     }

@@ -14,7 +14,7 @@ same inputs: oneDNN channels-last (what training runs), oneDNN NCHW, PyTorch's o
 (``torch.backends.mkldnn.set_flags(False)``) in both layouts, ``layers.PatchConv2d``'s product over patches, and
 NNPACK (forward only: PyTorch's NNPACK convolution refuses inputs that need a gradient)::
 
-    python benchmarks/layers.py --output benchmarks/results/layers.md
+    python -m benchmarks.layers --output benchmarks/results/layers.md
 """
 
 import argparse
@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from helpers import count_flops, fmt, machine_description, repeat, table
-from step import gemm_gflops
 
+from benchmarks.helpers import count_flops, fmt, machine_description, repeat, table
+from benchmarks.step import gemm_gflops
 from sb3_crar.allocator import keep_freed_memory
 from sb3_crar.layers import PatchConv2d
-from sb3_crar.policies import CRARCnnEncoder
+from sb3_crar.networks import CRARCnnEncoder
 
 #: The convolution algorithms of the second table: (name, layout, oneDNN enabled); PatchConv2d and NNPACK apart.
 ALGORITHMS = [
@@ -332,7 +332,7 @@ def main() -> None:
         ("GFLOP/s", "r"),
         ("of GEMM", "r"),
     ]
-    command = shlex.join(["python", "benchmarks/layers.py", *sys.argv[1:]])
+    command = shlex.join(["python", "-m", "benchmarks.layers", *sys.argv[1:]])
     lines = [
         "# The CNN encoder, layer by layer (key maze, 48×48)",
         "",

@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from helpers import GIB, SEED, Budget, resident_bytes, table
 from stable_baselines3.common.buffers import ReplayBuffer
 
+from benchmarks.helpers import GIB, SEED, Budget, resident_bytes, table
 from sb3_crar import CRAR
 
 FULL_BUFFER_TRANSITIONS = 200_000

@@ -11,8 +11,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from helpers import SEED, Budget, count_flops, fmt, median_ms, repeat, table, timed
 
+from benchmarks.helpers import SEED, Budget, count_flops, fmt, median_ms, repeat, table, timed
 from sb3_crar import CRAR
 from sb3_crar._reference import reference_plan
 from sb3_crar.planning import plan, resolve_branching

@@ -1,11 +1,11 @@
 """
 Planning cost against a baseline commit: the ratio of one action's latency at D = 3 to D = 0 (encode + plan, and
 ``model.predict``; one observation, the catcher's vector abstract state, 1 torch thread), for this checkout and for
-a commit's ``sb3_crar`` (from ``git archive``, as in ``step.py``), each in a fresh process per round, the two trees
+a commit's ``sb3_crar`` (from ``git archive``, as in :mod:`benchmarks.step`), each in a fresh process per round, the two trees
 alternating round by round, so that a change of the machine's load reaches both. Within a process the depths are
 interleaved in blocks of 20 calls. Writes ``benchmarks/results/planning_baseline.{json,md}``::
 
-    python benchmarks/planning_baseline.py --baseline 45a6b79
+    python -m benchmarks.planning_baseline --baseline 45a6b79
 """
 
 import argparse
@@ -18,15 +18,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from helpers import machine_description
-from step import ROOT, checkout_baseline
+from benchmarks.helpers import machine_description
+from benchmarks.step import ROOT, checkout_baseline, worker_environment
 
 DEPTHS = (0, 3)
 
 
 def worker(seconds: float) -> dict[str, float]:
     """
-    Time the actions of the ``sb3_crar`` first on ``sys.path`` (called in the worker process): encode + plan under
+    Time the actions of the ``sb3_crar`` this process imports (called in the worker process): encode + plan under
     ``no_grad`` (the planner itself), and ``model.predict`` (what a user calls: SB3's preprocessing, the policy's
     ``_predict``, the conversion back to NumPy).
 
@@ -81,18 +81,20 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="processes per tree, alternating")
     parser.add_argument("--seconds", type=float, default=12.0, help="timing per process")
     parser.add_argument("--output-dir", type=Path, default=ROOT / "benchmarks" / "results")
-    parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.worker is not None:
-        sys.path[:0] = [str(args.worker), str(ROOT / "envs")]
+    if args.worker:
         print(json.dumps(worker(args.seconds)))
         return
     trees = {"new": ROOT, "baseline": checkout_baseline(args.baseline)}
     runs: dict[str, list[dict[str, float]]] = {name: [] for name in trees}
     for _ in range(args.rounds):
         for name, tree in trees.items():
-            command = [sys.executable, __file__, "--baseline", args.baseline, "--seconds", str(args.seconds)]
-            out = subprocess.run([*command, "--worker", str(tree)], capture_output=True, text=True, check=True).stdout
+            command = [sys.executable, "-m", "benchmarks.planning_baseline", "--baseline", args.baseline, "--worker"]
+            command += ["--seconds", str(args.seconds)]
+            # the tree's sb3_crar: the worker runs from the tree, the tree first on its PYTHONPATH
+            env = worker_environment(tree)
+            out = subprocess.run(command, capture_output=True, text=True, check=True, cwd=tree, env=env).stdout
             row = json.loads(out.strip().splitlines()[-1])
             row["ratio"] = row["d3_ms"] / row["d0_ms"]
             row["predict_ratio"] = row["predict_d3_ms"] / row["predict_d0_ms"]
@@ -104,7 +106,7 @@ def main() -> None:
             )
     summary = {name: {key: statistics.median(r[key] for r in rows) for key in rows[0]} for name, rows in runs.items()}
     result: dict[str, Any] = {
-        "command": shlex.join(["python", "benchmarks/planning_baseline.py", *sys.argv[1:]]),
+        "command": shlex.join(["python", "-m", "benchmarks.planning_baseline", *sys.argv[1:]]),
         "baseline_commit": args.baseline,
         "machine": machine_description(),
         "runs": runs,

@@ -3,16 +3,16 @@ Gradient-step benchmark: ``CRAR.train()`` against SB3's ``DQN.train()`` with the
 baseline commit of this repository.
 
 Each source tree (this checkout, and the baseline's files from ``git archive``) is timed in a worker process of its
-own, with the tree first on ``sys.path``, so both trees are measured in the same run, interleaved round by round, each
-with its own process-wide state (the memory allocator's settings among them). A worker builds every configuration,
-fills each replay buffer with random transitions, counts the FLOPs of a step (``torch.utils.flop_counter``), then
-answers the parent's timing requests; between rounds it measures its own 1-thread fp32 matrix-multiply rate, so a
-step's efficiency (achieved GFLOP/s ÷ GEMM GFLOP/s) compares like with like.
+own, with the tree first on its ``sys.path`` (:func:`worker_environment`), so both trees are measured in the same run,
+interleaved round by round, each with its own process-wide state (the memory allocator's settings among them). A
+worker builds every configuration, fills each replay buffer with random transitions, counts the FLOPs of a step
+(``torch.utils.flop_counter``), then answers the parent's timing requests; between rounds it measures its own
+1-thread fp32 matrix-multiply rate, so a step's efficiency (achieved GFLOP/s ÷ GEMM GFLOP/s) compares like with like.
 
 Run directly for this table alone::
 
-    python benchmarks/step.py --baseline ed6c3d9            # full size
-    python benchmarks/step.py --baseline ed6c3d9 --quick    # seconds
+    python -m benchmarks.step --baseline ed6c3d9            # full size
+    python -m benchmarks.step --baseline ed6c3d9 --quick    # seconds
 """
 
 import argparse
@@ -143,7 +143,11 @@ def build_model(config: StepConfig, buffer_fill: int, learning_starts: int | Non
     from stable_baselines3 import DQN
 
     from sb3_crar import CRAR
-    from sb3_crar.policies import CRARCnnEncoder
+
+    try:
+        from sb3_crar.networks import CRARCnnEncoder
+    except ImportError:  # a base tree from before sb3_crar.networks (6656e61 and older)
+        from sb3_crar.policies import CRARCnnEncoder  # type: ignore[attr-defined, no-redef]
 
     common: dict[str, Any] = dict(
         buffer_size=buffer_fill,
@@ -316,26 +320,39 @@ def worker_main() -> None:
 
 
 # -- in the parent --------------------------------------------------------------------------------------------------
+def worker_environment(tree: Path) -> dict[str, str]:
+    """
+    The environment of a worker process that imports the ``sb3_crar`` of ``tree``: this process's, with ``tree`` then
+    this checkout (for the ``benchmarks`` package) first on ``PYTHONPATH``, before the installed ``sb3_crar``. Run the
+    worker with ``python -m`` from ``tree``: ``-m`` puts the working directory first on ``sys.path``.
+
+    :param tree: a source tree holding ``sb3_crar/`` (this checkout, or a baseline from :func:`checkout_baseline`)
+    :return: the environment variables
+    """
+    env = dict(os.environ)
+    paths = [str(tree), str(ROOT), env.get("PYTHONPATH", "")]
+    env["PYTHONPATH"] = os.pathsep.join(path for path in paths if path)
+    return env
+
+
 class Worker:
     """
     A worker process timing the configurations with one source tree's ``sb3_crar``.
 
     :param name: ``"new"`` or ``"baseline"``
-    :param tree: the source tree put first on the worker's ``sys.path`` (None: this checkout)
+    :param tree: the source tree whose ``sb3_crar`` the worker imports (None: this checkout)
     """
 
     def __init__(self, name: str, tree: Path | None):
         self.name = name
-        env = dict(os.environ)
-        if tree is not None:
-            env["PYTHONPATH"] = os.pathsep.join([str(tree), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        tree = ROOT if tree is None else tree
         self.process = subprocess.Popen(
-            [sys.executable, str(Path(__file__).resolve()), "--worker"],
+            [sys.executable, "-m", "benchmarks.step", "--worker"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
-            env=env,
-            cwd=ROOT,
+            env=worker_environment(tree),
+            cwd=tree,
         )
 
     def ask(self, command: dict[str, Any]) -> dict[str, Any]:
@@ -514,7 +531,7 @@ def markdown_table(section: dict[str, Any]) -> list[str]:
     lines = [
         f"Median over {section['rounds']} round-robin rounds of `train(gradient_steps={section['gradient_steps_per_call']})`,"
         f" per gradient step, batch {section['batch_size']}; buffers filled with {section['buffer_fill']} random "
-        "transitions. Each source tree runs in a worker process of its own (`benchmarks/step.py`), the trees "
+        "transitions. Each source tree runs in a worker process of its own (`benchmarks.step`), the trees "
         "interleaved round by round"
         + (f"; **baseline**: commit `{commit}` (its `sb3_crar/`, from `git archive`)." if commit else ".")
         + " Ratio to DQN: ratio of medians to SB3's DQN with the same encoder module (`CRARCnnEncoder`) and Q head, "
@@ -584,7 +601,7 @@ def main(argv: list[str] | None = None) -> None:
     section = bench_gradient_steps(
         **sizes, separate_envs=(), threads=args.threads, baseline=args.baseline, breakdown_steps=0 if args.quick else 10
     )
-    section["command"] = shlex.join(["python", "benchmarks/step.py", *(sys.argv[1:] if argv is None else argv)])
+    section["command"] = shlex.join(["python", "-m", "benchmarks.step", *(sys.argv[1:] if argv is None else argv)])
     print("\n".join(markdown_table(section)))
     if args.output:
         args.output.write_text(json.dumps(section, indent=2) + "\n")

@@ -10,9 +10,10 @@ from functools import partial
 from typing import Any
 
 import gymnasium as gym
-from helpers import BATCH_SIZE, SEED, Budget, table, timed
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from step import StepConfig, build_model  # benchmarks/ is on sys.path
+
+from benchmarks.helpers import BATCH_SIZE, SEED, Budget, table, timed
+from benchmarks.step import StepConfig, build_model
 
 ENV_IDS = ["CRAR/SimpleMaze-v0", "CRAR/Catcher-v0", "CRAR/KeyMaze-v0"]
 

@@ -10,8 +10,8 @@ figures beside it: ``<name>_representation.png``, the 3-D abstract state of ever
 ``<name>_losses.png``, every loss term against training steps (the paper's Fig. 5), read from the run's
 ``progress.csv`` (logged with the TensorBoard events in ``--tensorboard-log``/<name>).
 
-    python examples/catcher.py            # 50k steps, the paper's setting
-    python examples/catcher.py --quick    # a minutes-long run
+    python -m examples.catcher            # 50k steps, the paper's setting
+    python -m examples.catcher --quick    # a minutes-long run
 
 The result file also holds, per true factor of the 200 states (ball row, ball side, paddle column, and the paddle's
 distance to the ball's column, which decides the catch), how well it can be read from the abstract state, by an affine
@@ -22,9 +22,9 @@ Several seeds go to one folder as ``<folder>/runs/crar_seed<k>.json``; ``--aggre
 the seeds present, the mean and IQM of each measure with 95 % stratified-bootstrap intervals (rliable) to
 ``summary.json`` and ``summary.md``, and the catch rate against steps with its band to ``catch_rate.png``::
 
-    python examples/catcher.py --timesteps 15000 --eval-freq 2500 --threads 1 --seed K \
+    python -m examples.catcher --timesteps 15000 --eval-freq 2500 --threads 1 --seed K \
         --output results/catcher_15k/runs/crar_seedK.json
-    python examples/catcher.py --aggregate results/catcher_15k
+    python -m examples.catcher --aggregate results/catcher_15k
 """
 
 import argparse
@@ -35,13 +35,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from common import TEST_SEED, add_common_arguments, apply_quick, make_model, run_metadata, set_threads, write_json
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from examples.agents import TEST_SEED, make_model
+from examples.cli import add_common_arguments, apply_quick, set_threads
+from examples.records import experiment_runs, run_metadata, write_json, write_summary
+from examples.stats import interval_estimates, mean_band, measured_by_all, measures_table
 from sb3_crar import CRAR
 from sb3_crar.metrics import encode_observations, linear_r2, neighbour_r2
 from sb3_crar.paper import CATCHER
@@ -226,15 +229,13 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     """
     Statistics over the seeds present in ``<folder>/runs/``: the mean and IQM of each measure with their 95 %
     stratified-bootstrap intervals (rliable), and the catch rate at each evaluation with its band
-    (``aggregate.mean_band``, at the evaluations every run has).
+    (:func:`examples.stats.mean_band`, at the evaluations every run has).
 
     :param folder: the experiment's folder
     :param reps: bootstrap replications
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``catch_rate.png``)
     """
-    from aggregate import experiment_runs, interval_estimates, mean_band, measured_by_all, measures_table
-
     runs = experiment_runs(folder, "catcher")
     lengths = {(int(run["timesteps"]), run["loss_mode"], bool(run["stop_gradient_next"])) for run in runs}
     if len(lengths) != 1:
@@ -280,8 +281,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
         "",
     ]
     summary["markdown"] = "\n".join(lines)
-    write_json(folder / "summary.json", summary)
-    (folder / "summary.md").write_text(summary["markdown"])
+    write_summary(folder, summary, summary["markdown"])
     if steps:
         plot_catch_rate(summary, folder / "catch_rate.png")
     return summary

@@ -28,13 +28,13 @@ One result file per seed, ``<output-dir>/runs/crar_seed<k>.json`` (with the full
 machine), and its figure ``abstract_states_seed<k>.png`` (every cell's abstract state, the top-part cells marked as
 unseen, with the paths of the first ``novelty`` and ``novelty_model_only`` episodes). ``--aggregate`` reads every
 seed present and writes ``summary.json``, ``summary.md`` and ``top_cells.png`` (distinct top cells against steps,
-the mean over seeds with its 95 % stratified-bootstrap band, rliable as in ``examples/aggregate.py``)::
+the mean over seeds with its 95 % stratified-bootstrap band, rliable, :mod:`examples.stats`)::
 
-    python examples/exploration.py --seed 0 --threads 1    # 100k gradient steps, the paper's length (one seed)
-    python examples/exploration.py --quick                 # 3000 gradient steps
-    python examples/exploration.py --aggregate results/exploration
+    python -m examples.exploration --seed 0 --threads 1    # 100k gradient steps, the paper's length (one seed)
+    python -m examples.exploration --quick                 # 3000 gradient steps
+    python -m examples.exploration --aggregate results/exploration
 
-A run longer than a working session can be cut into segments (``examples/resumable.py``): with
+A run longer than a working session can be cut into segments (:mod:`examples.checkpoints`): with
 ``--checkpoint-every 5000 --stop-after 100`` it stops at the first checkpoint after 100 minutes of training, and the
 same command run again resumes there; the resumed run computes the same numbers as an uninterrupted one.
 """
@@ -48,11 +48,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from common import add_common_arguments, apply_quick, make_model, run_metadata, set_threads, true_transitions, write_json
 from crar_envs import SimpleMazeEnv
 from crar_envs.grid import AGENT
-from resumable import add_checkpoint_arguments, check_checkpoint_arguments, remove_checkpoint, train_offline
 
+from examples.agents import make_model
+from examples.checkpoints import add_checkpoint_arguments, check_checkpoint_arguments, remove_checkpoint, train_offline
+from examples.cli import add_common_arguments, start_run
+from examples.records import experiment_runs, run_metadata, write_json, write_summary
+from examples.simple_maze import true_transitions
+from examples.stats import compare_means, interval_estimates, mean_band, measures_table
 from sb3_crar.exploration import EpisodeMemory, novelty, novelty_plan
 from sb3_crar.metrics import encode_observations, predicted_next_states, transition_accuracy
 from sb3_crar.offline import collect_random_transitions
@@ -196,15 +200,13 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     """
     Statistics over the seeds present in ``<folder>/runs/``: per policy and measure, the mean and IQM with their
     95 % stratified-bootstrap intervals (rliable); novelty against random (probability of improvement, whether the
-    mean intervals separate); per step, the mean distinct top cells with its interval (``aggregate.mean_band``).
+    mean intervals separate); per step, the mean distinct top cells with its interval (:func:`examples.stats.mean_band`).
 
     :param folder: the experiment's folder
     :param reps: bootstrap replications
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``top_cells.png``)
     """
-    from aggregate import compare_means, experiment_runs, interval_estimates, mean_band
-
     runs = experiment_runs(folder, "exploration")
     seeds = [int(run["seed"]) for run in runs]
     policies = [name for name in POLICIES if all(name in run["policies"] for run in runs)]
@@ -228,8 +230,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
         for measure, title in MEASURES.items():
             a, b = summary["policies"][name][measure], summary["policies"]["random"][measure]
             summary["comparisons"].append({"measure": measure, **compare_means(name, a, "random", b, title, reps, seed)})
-    write_json(folder / "summary.json", summary)
-    (folder / "summary.md").write_text(summary_markdown(summary))
+    write_summary(folder, summary, summary_markdown(summary))
     plot_top_cells(summary, folder / "top_cells.png")
     return summary
 
@@ -239,8 +240,6 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     :param summary: from :func:`aggregate_runs`
     :return: a Markdown table (mean and IQM with 95 % intervals per policy and measure) and the comparisons
     """
-    from aggregate import measures_table
-
     lines = [
         f"Exploration, seeds {summary['seeds']}, {summary['gradient_steps']} gradient steps: mean and IQM over seeds "
         "with 95 % stratified-bootstrap intervals.",
@@ -297,10 +296,7 @@ def main() -> None:
     if args.aggregate is not None:
         print(summary_markdown(aggregate_runs(args.aggregate)))
         return
-    apply_quick(args, QUICK, OUTPUT_DIR)
-    out = args.output_dir
-    out.mkdir(parents=True, exist_ok=True)
-    set_threads(args.threads)
+    out = start_run(args, QUICK, OUTPUT_DIR)
     meta = run_metadata()
     top_rows = set(args.top_rows)
     run_start = time.perf_counter()
@@ -322,7 +318,7 @@ def main() -> None:
     data_obs = np.unique(np.concatenate([buffer.observations[:size, 0], buffer.next_observations[:size, 0]]), axis=0)
     data_cells = agent_cells(data_obs)
 
-    # 2. Training, offline (resumed from a checkpoint when there is one: see examples/resumable.py).
+    # 2. Training, offline (resumed from a checkpoint when there is one: see examples/checkpoints.py).
     checkpoint = out / "checkpoints" / f"crar_seed{args.seed}"
     settings = {"seed": args.seed, "transitions": args.transitions, "gradient_steps": args.gradient_steps}
     settings["top_rows"] = sorted(top_rows)

@@ -16,16 +16,16 @@ Two scoring protocols:
   all mazes played at once (one batched planner call per step).
 
 At the end it also measures, state by state on 20 training and 20 held-out mazes, how often each policy's action
-brings the agent closer to a key (``key_maze_diagnostics.diagnose``).
+brings the agent closer to a key (:func:`examples.key_maze_diagnostics.diagnose`).
 
 One process per (agent, seed): each writes ``<output-dir>/runs/<kind>_seed<k>.json`` when it ends (with the command
-line, the commit at launch and the machine), so seeds can be added run by run; ``examples/aggregate.py`` computes the
-statistics over whatever seeds are present::
+line, the commit at launch and the machine), so seeds can be added run by run; :mod:`examples.key_maze_summary`
+computes the statistics over whatever seeds are present::
 
-    python examples/key_maze.py --kind crar --seed 0 --gradient-steps 20000   # one run
-    python examples/aggregate.py results/key_maze                             # intervals over the seeds present
-    python examples/key_maze.py --quick                                       # 3000 gradient steps, both agents
-    python examples/key_maze.py --random-walk --seed 0 1 2 3 4                # a random policy's scores, no training
+    python -m examples.key_maze --kind crar --seed 0 --gradient-steps 20000   # one run
+    python -m examples.key_maze_summary results/key_maze                      # intervals over the seeds present
+    python -m examples.key_maze --quick                                       # 3000 gradient steps, both agents
+    python -m examples.key_maze --random-walk --seed 0 1 2 3 4                # a random policy's scores, no training
 
 The default length is the paper's: 250 epochs of 2000 gradient steps.
 """
@@ -35,14 +35,16 @@ import time
 from pathlib import Path
 from typing import Any
 
-import common
 import gymnasium as gym
 import numpy as np
 import torch as th
-from common import KEY_MAZE_TEST_SEED, add_common_arguments, run_metadata, set_threads, write_json
-from key_maze_diagnostics import diagnose
 from stable_baselines3.common.callbacks import BaseCallback
 
+from examples import agents
+from examples.agents import TEST_SEED
+from examples.cli import add_common_arguments, set_threads
+from examples.key_maze_diagnostics import diagnose
+from examples.records import run_metadata, write_json
 from sb3_crar import CRAR
 from sb3_crar.offline import collect_random_transitions
 from sb3_crar.paper import KEY_MAZE
@@ -103,7 +105,7 @@ def score(model: CRAR | None, depth: int, model_based: bool, n_steps: int = 200,
     env = gym.make("CRAR/KeyMaze-v0", max_episode_steps=EPISODE_STEPS)
     rng = np.random.default_rng(seed)
     generator = th.Generator().manual_seed(seed)
-    obs, _ = env.reset(seed=KEY_MAZE_TEST_SEED)
+    obs, _ = env.reset(seed=TEST_SEED)
     returns, episode_return = [], 0.0
     for _ in range(n_steps):
         random_action = rng.random() < epsilon
@@ -127,7 +129,7 @@ def score_mazes(
 ) -> float:
     """
     The low-variance protocol: the mean return of one 50-step episode on each of ``n_mazes`` fixed held-out mazes
-    (maze ``i`` is the first maze of ``reset(seed=KEY_MAZE_TEST_SEED + i)``), the mazes played side by side.
+    (maze ``i`` is the first maze of ``reset(seed=TEST_SEED + i)``), the mazes played side by side.
 
     :param model: the agent, or None for a uniformly random policy (every action random)
     :param depth: planning depth D
@@ -138,7 +140,7 @@ def score_mazes(
     :return: the mean return
     """
     envs = [gym.make("CRAR/KeyMaze-v0", max_episode_steps=EPISODE_STEPS) for _ in range(n_mazes)]
-    obs = np.stack([env.reset(seed=KEY_MAZE_TEST_SEED + i)[0] for i, env in enumerate(envs)])
+    obs = np.stack([env.reset(seed=TEST_SEED + i)[0] for i, env in enumerate(envs)])
     rng = np.random.default_rng(seed)
     generator = th.Generator().manual_seed(seed)
     returns = np.zeros(n_mazes)
@@ -200,7 +202,7 @@ def make_model(kind: str, seed: int, buffer_size: int) -> CRAR:
     :return: the agent, its buffer empty
     """
     loss_weights = {} if kind == "crar" else DDQN_WEIGHTS  # updates the paper's weights (β = 1)
-    return common.make_model(KEY_MAZE, seed, buffer_size, planning_depth=0, loss_weights=loss_weights)
+    return agents.make_model(KEY_MAZE, seed, buffer_size, planning_depth=0, loss_weights=loss_weights)
 
 
 def run(kind: str, seed: int, args: argparse.Namespace) -> dict:
@@ -222,7 +224,7 @@ def run(kind: str, seed: int, args: argparse.Namespace) -> dict:
     final = {name: score_mazes(model, depth, mb, n_mazes=args.final_mazes, seed=seed) for name, depth, mb in policies}
     diagnostics = {
         "training_mazes": diagnose(model, seed, args.diagnostic_mazes, with_model=kind == "crar"),
-        "held_out_mazes": diagnose(model, KEY_MAZE_TEST_SEED, args.diagnostic_mazes, with_model=kind == "crar"),
+        "held_out_mazes": diagnose(model, TEST_SEED, args.diagnostic_mazes, with_model=kind == "crar"),
     }
     meta["wall_seconds"] = round(time.perf_counter() - start, 1)
     result = {

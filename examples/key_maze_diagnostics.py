@@ -1,5 +1,5 @@
 """
-What the key-maze agents saved by ``examples/key_maze.py`` have learned, state by state, on training and on held-out
+What the key-maze agents saved by :mod:`examples.key_maze` have learned, state by state, on training and on held-out
 mazes: a finer measure than the score when every policy still scores about a random walk's.
 
 For every state of a maze (the agent on each reachable free cell, all keys present) the true distance of every
@@ -15,12 +15,12 @@ to a key (or takes one). Reported per agent and per set of mazes:
   has no trained model, so its planned action is not measured either).
 
 Training mazes are the first mazes the training environment drew (the agent's seed, from its file name, as in
-``examples/key_maze.py``); held-out mazes are the first test mazes of ``examples/key_maze.py`` (seed
-``common.TEST_SEED``). The agents are the files ``<kind>_seed<k>.zip`` of ``--results-dir`` and of its ``agents/``
-folder (where ``examples/key_maze.py --save-agents`` writes them); the measures go to
+:mod:`examples.key_maze`); held-out mazes are the first test mazes of :mod:`examples.key_maze` (seed
+:data:`examples.agents.TEST_SEED`). The agents are the files ``<kind>_seed<k>.zip`` of ``--results-dir`` and of its
+``agents/`` folder (where ``python -m examples.key_maze --save-agents`` writes them); the measures go to
 ``<results-dir>/diagnostics.json``.
 
-    python examples/key_maze_diagnostics.py --results-dir results/key_maze
+    python -m examples.key_maze_diagnostics --results-dir results/key_maze
 """
 
 import argparse
@@ -31,9 +31,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch as th
-from common import TEST_SEED, add_common_arguments, run_metadata, set_threads, write_json
 from crar_envs.grid import move
 
+from examples.agents import TEST_SEED
+from examples.cli import add_common_arguments, set_threads
+from examples.records import run_metadata, write_json
 from sb3_crar import CRAR
 from sb3_crar.planning import plan, resolve_branching
 

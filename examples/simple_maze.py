@@ -15,19 +15,19 @@ predicted transitions (nearest encoded state = the true next state), the spread 
 cosine (how well the up action's predicted changes follow L_interpr's v(up) = [1, 0], Fig. 4b), and a figure.
 Results in ``results/simple_maze[_quick]/``.
 
-    python examples/simple_maze.py            # 100k gradient steps per variant, the paper's length
-    python examples/simple_maze.py --quick    # 3000 gradient steps per variant
-    python examples/simple_maze.py --variants no_Ld --checkpoint-every 5000 --stop-after 100   # stop, then resume
+    python -m examples.simple_maze            # 100k gradient steps per variant, the paper's length
+    python -m examples.simple_maze --quick    # 3000 gradient steps per variant
+    python -m examples.simple_maze --variants no_Ld --checkpoint-every 5000 --stop-after 100   # stop, then resume
 
-A run of one variant can be cut into segments (``examples/resumable.py``): with ``--checkpoint-every N`` and
+A run of one variant can be cut into segments (:mod:`examples.checkpoints`): with ``--checkpoint-every N`` and
 ``--stop-after MINUTES`` it stops at the first checkpoint after that much training, and the same command run again
 resumes there, computing the same numbers as an uninterrupted run.
 
 ``--aggregate`` reads the ``results.json`` of several runs (one folder per seed, or per variant) and writes, per
-variant and measure, the mean and IQM over seeds with their 95 % stratified-bootstrap intervals (rliable, as in
-``examples/aggregate.py``) to ``<output-dir>/summary.json`` and ``summary.md``::
+variant and measure, the mean and IQM over seeds with their 95 % stratified-bootstrap intervals (rliable,
+:mod:`examples.stats`) to ``<output-dir>/summary.json`` and ``summary.md``::
 
-    python examples/simple_maze.py --aggregate results/simple_maze_quick results/simple_maze_quick_seed1 \
+    python -m examples.simple_maze --aggregate results/simple_maze_quick results/simple_maze_quick_seed1 \
         results/simple_maze_quick_seed2 --output-dir results/simple_maze_quick_summary
 """
 
@@ -37,11 +37,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from common import add_common_arguments, apply_quick, make_model, run_metadata, set_threads, true_transitions, write_json
 from crar_envs import SimpleMazeEnv
-from resumable import add_checkpoint_arguments, check_checkpoint_arguments, remove_checkpoint, train_offline
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from examples.agents import make_model
+from examples.checkpoints import add_checkpoint_arguments, check_checkpoint_arguments, remove_checkpoint, train_offline
+from examples.cli import add_common_arguments, start_run
+from examples.records import run_metadata, write_json, write_summary
+from examples.stats import interval_estimates, measured_by_all
 from sb3_crar import CRAR
 from sb3_crar.metrics import (
     direction_cosine,
@@ -72,6 +75,29 @@ QUICK = dict(gradient_steps=3000)
 OUTPUT_DIR = "results/simple_maze"
 
 
+def true_transitions(maze: SimpleMazeEnv) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """
+    Every reachable state of the simple maze and, for each action, the index of its true next state.
+
+    The maze is left in the last state tried: reset it before playing.
+
+    :param maze: the unwrapped maze
+    :return: observations ``(N, 1, 48, 48)``, true coordinates ``(N, 2)``, next-state indices ``(N, n_actions)``,
+        region labels
+    """
+    observations, states = maze.enumerate_states()
+    index = {tuple(s): i for i, s in enumerate(states.tolist())}
+    n_actions = int(maze.action_space.n)
+    next_index = np.zeros((len(states), n_actions), dtype=int)
+    for i, state in enumerate(states.tolist()):
+        for action in range(n_actions):
+            maze.set_state(tuple(state))
+            _, _, _, _, info = maze.step(action)
+            next_index[i, action] = index[tuple(info["agent_pos"])]
+    labels = [maze.region(r, c) for r, c in states.tolist()]
+    return observations, states, next_index, labels
+
+
 def evaluate(model: CRAR, observations: np.ndarray, states: np.ndarray, next_index: np.ndarray) -> dict[str, float]:
     """
     How well the abstract states keep the maze's layout.
@@ -79,7 +105,7 @@ def evaluate(model: CRAR, observations: np.ndarray, states: np.ndarray, next_ind
     :param model: the trained agent
     :param observations: every reachable state's observation
     :param states: their true coordinates
-    :param next_index: the index of each state's true next state, per action (see ``common.true_transitions``)
+    :param next_index: the index of each state's true next state, per action (see :func:`true_transitions`)
     :return: trustworthiness, transition accuracy, spread, and the direction cosine: the mean cosine between the
         predicted change τ(x, up) and L_interpr's v(up) = [1, 0] over the states that the up action really moves
         (for every variant: without L_interpr it shows where the up action happens to point)
@@ -112,8 +138,6 @@ def aggregate_runs(folders: list[Path], output_dir: Path, reps: int = 2000, seed
     :param seed: seed of the bootstrap
     :return: the summary
     """
-    from aggregate import interval_estimates, measured_by_all
-
     runs = [json.loads((folder / "results.json").read_text()) for folder in folders]
     lengths = {(run["gradient_steps"], run.get("stop_gradient_next", False)) for run in runs}
     if len(lengths) != 1:
@@ -158,8 +182,7 @@ def aggregate_runs(folders: list[Path], output_dir: Path, reps: int = 2000, seed
             cells.append(f"{e['mean']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}] (IQM {e['iqm']:.{digits}f})")
         lines.append(f"| {name} | {len(entry['seeds'])} | " + " | ".join(cells) + " |")
     summary["markdown"] = "\n".join(lines) + "\n"
-    write_json(output_dir / "summary.json", summary)
-    (output_dir / "summary.md").write_text(summary["markdown"])
+    write_summary(output_dir, summary, summary["markdown"])
     return summary
 
 
@@ -184,10 +207,7 @@ def main() -> None:
             parser.error("--aggregate needs --output-dir (where the summary goes)")
         print(aggregate_runs(args.aggregate, args.output_dir)["markdown"])
         return
-    apply_quick(args, QUICK, OUTPUT_DIR)
-    out = args.output_dir
-    out.mkdir(parents=True, exist_ok=True)
-    set_threads(args.threads)
+    out = start_run(args, QUICK, OUTPUT_DIR)
 
     meta = run_metadata()
     results: dict[str, Any] = {

@@ -22,25 +22,25 @@ play the same test episodes.
 One process per seed: each writes ``<output-dir>/runs/transfer_seed<k>.json`` when it ends (the full command line,
 the commit at launch, the machine, every score and the fit's errors) and its figure ``scores_seed<k>.png``.
 ``--aggregate`` reads every seed present and writes ``summary.json``, ``summary.md`` and ``scores.png``: per arm,
-the mean and IQM over seeds with 95 % stratified-bootstrap intervals (rliable, as in ``examples/aggregate.py``) of
+the mean and IQM over seeds with 95 % stratified-bootstrap intervals (rliable, :mod:`examples.stats`) of
 the score just before the switch, right after it, at the end, and averaged over the whole arm, the arm "with"
 against "without", and both curves with their bands::
 
-    python examples/transfer.py --seed 0 --gradient-steps 14000 --after-steps 4000 --eval-freq 1000 \\
+    python -m examples.transfer --seed 0 --gradient-steps 14000 --after-steps 4000 --eval-freq 1000 \\
         --eval-episodes 100 --threads 1 --output-dir results/transfer
-    python examples/transfer.py --aggregate results/transfer
+    python -m examples.transfer --aggregate results/transfer
 
 The paper's setting is the key maze (250 epochs of 2000 gradient steps before the switch, 250 after, on 2x10^5
 random transitions; days on 2 CPU cores); the defaults are that setting:
 
-    python examples/transfer.py --env CRAR/KeyMaze-v0 --transitions 200000 --gradient-steps 500000 \\
+    python -m examples.transfer --env CRAR/KeyMaze-v0 --transitions 200000 --gradient-steps 500000 \\
         --after-steps 500000 --eval-freq 2000
 
 A key-maze agent does not learn within minutes (3000 gradient steps score like a random walk, see
-``examples/key_maze.py``), so ``--quick`` runs the same experiment on the catcher, where offline training learns
+:mod:`examples.key_maze`), so ``--quick`` runs the same experiment on the catcher, where offline training learns
 in a few thousand gradient steps (about a quarter of an hour on one CPU thread):
 
-    python examples/transfer.py --quick --threads 1
+    python -m examples.transfer --quick --threads 1
 """
 
 import argparse
@@ -53,7 +53,6 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from common import TEST_SEED, add_common_arguments, apply_quick, make_model, run_metadata, set_threads, write_json
 from crar_envs import NegativeImage
 from crar_envs.wrappers import negative
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -62,6 +61,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
+from examples.agents import TEST_SEED, make_model
+from examples.cli import add_common_arguments, apply_quick, set_threads
+from examples.records import experiment_runs, run_metadata, write_json, write_summary
+from examples.stats import compare_means, interval_estimates, interval_text, mean_band, measures_table
 from sb3_crar import CRAR
 from sb3_crar.offline import collect_random_transitions
 from sb3_crar.paper import CATCHER, TRANSFER
@@ -86,7 +89,7 @@ def make_env(env_id: str, seed: int, negative_images: bool = False, test: bool =
     :param seed: seed of the environment
     :param negative_images: show the negative images
     :param test: a test environment (key maze: 50-step episodes; for data collection a maze lasts until its keys
-        are taken, as in ``examples/key_maze.py``)
+        are taken, as in :mod:`examples.key_maze`)
     :return: the vectorized environment
     """
     if env_id == KEY_MAZE:
@@ -257,15 +260,13 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
     Statistics over the seeds present in ``<folder>/runs/`` (runs of one environment and one set of lengths): per
     arm and measure, the mean and IQM with their 95 % stratified-bootstrap intervals (rliable); "with" against
     "without" per measure (probability of improvement, whether the mean intervals separate); per evaluation, the
-    mean score of each curve with its interval (``aggregate.mean_band``).
+    mean score of each curve with its interval (:func:`examples.stats.mean_band`).
 
     :param folder: the experiment's folder
     :param reps: bootstrap replications
     :param seed: seed of the bootstrap
     :return: the summary (also written to ``summary.json`` and ``summary.md``; the figure to ``scores.png``)
     """
-    from aggregate import compare_means, experiment_runs, interval_estimates, mean_band
-
     runs = experiment_runs(folder, "transfer")
     settings = {key: sorted({run[key] for run in runs}) for key in ("env", "transitions", "gradient_steps", "after_steps")}
     if any(len(values) > 1 for values in settings.values()):
@@ -293,8 +294,7 @@ def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, A
             raise SystemExit(f"{folder}/runs: the runs scored the {name} curve at different gradient steps")
         band = mean_band(np.array([[row["score"] for row in r] for r in rows]), reps, seed)
         summary["curves"][name] = {"gradient_steps": steps, **band}
-    write_json(folder / "summary.json", summary)
-    (folder / "summary.md").write_text(summary_markdown(summary))
+    write_summary(folder, summary, summary_markdown(summary))
     curves = {name: (c["gradient_steps"], c["mean"], c["ci"]) for name, c in summary["curves"].items()}
     title = (
         f"{summary['env']}: transfer to negative images\n{len(runs)} seed(s), mean and 95% CI; "
@@ -309,8 +309,6 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     :param summary: from :func:`aggregate_runs`
     :return: a Markdown table (mean and IQM with 95 % intervals per arm and measure) and the comparisons
     """
-    from aggregate import interval_text, measures_table
-
     before = summary["before_switch"]
     lines = [
         f"Transfer on {summary['env']}, seeds {summary['seeds']}, {summary['gradient_steps']} gradient steps on the "

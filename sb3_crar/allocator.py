@@ -5,7 +5,7 @@ kernel for fresh pages.
 A CRAR gradient step allocates and frees tens of MB of activations and gradients (the 48×48 feature maps of the
 encoder, for 96 images). With glibc's defaults, large blocks are returned to the kernel when freed (``munmap``, or a
 trim of the heap top) and the next step takes page faults to get them back (thousands per key-maze step in a
-process training one model: ``python benchmarks/step.py --baseline ed6c3d9 --quick``, "page faults / step", this
+process training one model: ``python -m benchmarks.step --baseline ed6c3d9 --quick``, "page faults / step", this
 tree against a baseline commit without these settings). Raising ``M_MMAP_THRESHOLD`` and
 ``M_TRIM_THRESHOLD`` keeps those blocks in the heap instead, at the cost of the process holding up to
 :data:`TRIM_THRESHOLD` bytes of freed memory. Nothing is computed differently.

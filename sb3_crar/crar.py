@@ -1,60 +1,47 @@
 """CRAR: Combined Reinforcement learning via Abstract Representations (François-Lavet et al., AAAI 2019)."""
 
 import math
-import numbers
-import time
-from collections import deque
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import (
     GymEnv,
-    MaybeCallback,
     ReplayBufferSamples,
-    RolloutReturn,
     Schedule,
     TensorDict,
-    TrainFreq,
-    TrainFrequencyUnit,
 )
-from stable_baselines3.common.utils import LinearSchedule, configure_logger, polyak_update
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.utils import LinearSchedule, polyak_update
 
 from sb3_crar import losses
 from sb3_crar.allocator import keep_freed_memory
-from sb3_crar.planning import MAX_PLANNING_NODES, check_planning_tree
-from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy, check_action_space
+from sb3_crar.losses import DEFAULT_LOSS_WEIGHTS, LOSS_MODES
+from sb3_crar.off_policy import ResumableOffPolicyAlgorithm
+from sb3_crar.planning import ARGUMENTS as PLANNING_ARGUMENTS
+from sb3_crar.planning import PlanningField, PlanningSettings
+from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy
+from sb3_crar.validation import (
+    check_action_space,
+    check_choice,
+    check_directions,
+    check_int,
+    check_loss_weights,
+    check_real,
+    check_train_freq,
+    is_int,
+)
 
 SelfCRAR = TypeVar("SelfCRAR", bound="CRAR")
 
-#: Weight of each loss term. ``successive_pairs`` is β; ``interpretability`` is α_interpr / α (used only when
-#: ``interpretability_directions`` is given). ``reconstruction`` is the auto-encoder loss of the paper's ablation (off
-#: by default; a positive weight gives the policy a decoder). A weight of 0 switches the term off (it is then not
-#: even computed).
-DEFAULT_LOSS_WEIGHTS: dict[str, float] = {
-    "mf": 1.0,
-    "reward": 1.0,
-    "discount": 1.0,
-    "transition": 1.0,
-    "random_pairs": 1.0,
-    "successive_pairs": 0.2,
-    "ball": 1.0,
-    "interpretability": 0.5,
-    "reconstruction": 0.0,
-}
-
-LOSS_MODES = ("sum", "separate")
-
-#: The planning settings (owned by the policy) and their defaults.
-PLANNING_DEFAULTS: dict[str, Any] = {"planning_depth": 1, "planning_branching": None, "max_planning_nodes": MAX_PLANNING_NODES}
+LEARNING_RATE_ACCEPTED = "must be a finite float > 0 or a schedule (a function of the progress remaining)"
+LR_DECAY_ACCEPTED = "must be in (0, 1] (1: no decay)"
+GRADIENT_STEPS_ACCEPTED = (
+    "must be an integer >= 0 (0: collect without training), or -1 (as many as the rollout's environment steps)"
+)
 
 #: Gradient steps between two measures of ``train/planning_agreement``.
 AGREEMENT_INTERVAL = 100
@@ -72,25 +59,13 @@ class NonFiniteLossError(FloatingPointError):
     """
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
-def _is_real(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-def _is_finite(value: Any) -> bool:
-    return _is_real(value) and math.isfinite(value)
-
-
 _DICT_OBSERVATIONS = (
     "observation_space: CRAR supports Box (images or vectors) and Discrete observations, not Dict; flatten them with "
     "gymnasium.wrappers.FlattenObservation (MlpPolicy) or keep only the image (CnnPolicy)"
 )
 
 
-class CRAR(OffPolicyAlgorithm):
+class CRAR(ResumableOffPolicyAlgorithm):
     """
     Combined Reinforcement learning via Abstract Representations (CRAR).
 
@@ -122,7 +97,7 @@ class CRAR(OffPolicyAlgorithm):
     :param exploration_initial_eps: initial value of random action probability
     :param exploration_final_eps: final value of random action probability
     :param max_grad_norm: The maximum value for the gradient clipping (if None, no clipping)
-    :param loss_weights: weight of each loss term, keys among :data:`DEFAULT_LOSS_WEIGHTS`; missing keys keep
+    :param loss_weights: weight of each loss term, keys among :data:`sb3_crar.losses.LOSS_TERMS`; missing keys keep
         their default. 0 switches a term off (e.g. ``{"mf": 1}`` with all others 0 is the DDQN baseline).
     :param loss_mode: ``"sum"``: one optimizer step on the weighted sum of the terms (one backward pass);
         ``"separate"``: the reference code's scheme, one optimizer per term stepped in sequence on the same batch,
@@ -133,7 +108,8 @@ class CRAR(OffPolicyAlgorithm):
     :param lr_decay_factor: multiply the learning rate by this factor every ``lr_decay_interval`` gradient steps
         (the paper: 0.9); applied on top of ``learning_rate``'s schedule
     :param lr_decay_interval: number of gradient steps between two learning-rate decays
-    :param planning_depth: planning depth D used to act (0: greedy in Q); can be changed on a trained model
+    :param planning_depth: planning depth D used to act (0: greedy in Q); can be changed on a trained model. The three
+        planning arguments make one :class:`~sb3_crar.planning.PlanningSettings`, which the policy holds
     :param planning_branching: actions expanded per tree level: None (all at the root, 2 below), an int b
         (all at the root, b below) or a list with one entry per level
     :param max_planning_nodes: the most nodes the planning tree of one observation may have (the root included);
@@ -185,9 +161,9 @@ class CRAR(OffPolicyAlgorithm):
         interpretability_directions: dict[int, list[float]] | None = None,
         lr_decay_factor: float = 1.0,
         lr_decay_interval: int = 2000,
-        planning_depth: int = 1,
-        planning_branching: int | list[int] | None = None,
-        max_planning_nodes: int = MAX_PLANNING_NODES,
+        planning_depth: int = PlanningSettings.depth,
+        planning_branching: int | list[int] | None = PlanningSettings.branching,
+        max_planning_nodes: int = PlanningSettings.max_nodes,
         stop_gradient_next: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -197,6 +173,8 @@ class CRAR(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        if not callable(learning_rate):  # 0 only on a loaded model (rl_zoo3's enjoy loads with learning_rate 0)
+            check_real("learning_rate", learning_rate, 0.0, low_open=True, accepted=LEARNING_RATE_ACCEPTED)
         try:
             super().__init__(
                 policy,
@@ -239,148 +217,83 @@ class CRAR(OffPolicyAlgorithm):
         self.lr_decay_factor = lr_decay_factor
         self.lr_decay_interval = lr_decay_interval
         self.stop_gradient_next = stop_gradient_next
-        # never mutate the caller's dict (e.g. one shared across Optuna trials). The planning settings belong to the
-        # policy: they go into the policy's constructor arguments (saved once, with them) and the policy owns them
-        # once built; the properties below forward to it
-        self.policy_kwargs = dict(self.policy_kwargs)
-        given = dict(
-            planning_depth=planning_depth, planning_branching=planning_branching, max_planning_nodes=max_planning_nodes
-        )
-        for name, value in given.items():
-            if name in self.policy_kwargs and self.policy_kwargs[name] != value:
-                raise ValueError(
-                    f"{name}: given twice, {self.policy_kwargs[name]!r} in policy_kwargs and {value!r} as an argument of "
-                    f"CRAR; pass it once, as an argument: CRAR(..., {name}={self.policy_kwargs[name]!r})"
-                )
-        self.policy_kwargs.update(given)
+        given = [name for name in ("planning", *PLANNING_ARGUMENTS) if name in self.policy_kwargs]
+        if given:
+            raise ValueError(
+                f"policy_kwargs[{given[0]!r}]: the planning settings are arguments of CRAR, not of the policy: "
+                f"CRAR(..., planning_depth=..., planning_branching=..., max_planning_nodes=...)"
+            )
+        # a fresh dict (never the caller's, e.g. one shared across Optuna trials): the policy's constructor arguments,
+        # saved with the model, with the planning settings the policy will own
+        self.policy_kwargs = {
+            **self.policy_kwargs,
+            "planning": PlanningSettings(planning_depth, planning_branching, max_planning_nodes),
+        }
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
         if _init_setup_model:
             self._setup_model()
 
-    def _validate(self, loading: bool = False) -> None:
+    def _validate(self) -> None:
         """
         Check the user's settings before anything is built; every error names the parameter. Called by
         ``_setup_model``, so on a new model and on one loaded with changed attributes (``CRAR.load(path, **kwargs)``).
-
-        :param loading: the model is being loaded; a learning rate of 0 is then accepted (rl_zoo3's ``enjoy``
-            loads models with ``custom_objects={"learning_rate": 0.0, ...}``: not to be trained)
         """
         if isinstance(self.observation_space, spaces.Dict):
             raise ValueError(_DICT_OBSERVATIONS)
         check_action_space(self.action_space)
-        if "activation_fn" in self.policy_kwargs and self.policy_kwargs["activation_fn"] is not th.nn.Tanh:
-            raise ValueError(
-                f"policy_kwargs['activation_fn']: CRAR's networks use tanh throughout (the paper's appendix); only "
-                f"torch.nn.Tanh is accepted, got {self.policy_kwargs['activation_fn']!r}"
-            )
-        self.policy_kwargs.pop("activation_fn", None)  # nn.Tanh: what the networks use anyway
         n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
-        planning = self.policy_kwargs
-        check_planning_tree(
-            planning["planning_branching"], planning["planning_depth"], n_actions, planning["max_planning_nodes"]
-        )
+        self._validate_activation()
         for name, minimum in (
             ("buffer_size", 1),
             ("batch_size", 1),
             ("learning_starts", 0),
             ("target_update_interval", 1),
             ("lr_decay_interval", 1),
-            ("stats_window_size", 1),
         ):
-            value = getattr(self, "_stats_window_size" if name == "stats_window_size" else name)
-            if not _is_int(value) or value < minimum:
-                raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
-        if not _is_int(self.gradient_steps) or not (self.gradient_steps >= 0 or self.gradient_steps == -1):
-            raise ValueError(
-                f"gradient_steps: must be an integer >= 0 (0: collect without training), or -1 (as many as the "
-                f"rollout's environment steps), got {self.gradient_steps!r}"
+            check_int(name, getattr(self, name), minimum)
+        check_int("stats_window_size", self._stats_window_size, 1)
+        if not (is_int(self.gradient_steps) and self.gradient_steps == -1):
+            check_int("gradient_steps", self.gradient_steps, 0, GRADIENT_STEPS_ACCEPTED)
+        check_train_freq(self.train_freq, getattr(self, "n_envs", 1))
+        for name in ("gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
+            check_real(name, getattr(self, name), 0.0, 1.0)
+        check_real("tau", self.tau, 0.0, 1.0, low_open=True)
+        if self.max_grad_norm is not None:
+            check_real(
+                "max_grad_norm",
+                self.max_grad_norm,
+                0.0,
+                low_open=True,
+                accepted="must be None (no clipping) or > 0",
+                finite=False,
             )
-        self._validate_train_freq()
-        for name, low, high, low_open in (
-            ("gamma", 0.0, 1.0, False),
-            ("tau", 0.0, 1.0, True),
-            ("exploration_fraction", 0.0, 1.0, False),
-            ("exploration_initial_eps", 0.0, 1.0, False),
-            ("exploration_final_eps", 0.0, 1.0, False),
-        ):
-            value = getattr(self, name)
-            if not _is_real(value) or not (low < value <= high if low_open else low <= value <= high):
-                raise ValueError(f"{name}: must be in {'(' if low_open else '['}{low}, {high}], got {value!r}")
-        if self.max_grad_norm is not None and (not _is_real(self.max_grad_norm) or not self.max_grad_norm > 0):
-            raise ValueError(f"max_grad_norm: must be None (no clipping) or > 0, got {self.max_grad_norm!r}")
-        if not callable(self.learning_rate):
-            lr = self.learning_rate
-            if not _is_finite(lr) or lr < 0 or (lr == 0 and not loading):
-                raise ValueError(
-                    f"learning_rate: must be a finite float > 0 or a schedule (a function of the progress remaining), "
-                    f"got {lr!r}"
-                )
-            self.learning_rate = float(lr)  # SB3's schedule takes Python numbers, not NumPy scalars
-        unknown = set(self.loss_weights) - set(DEFAULT_LOSS_WEIGHTS)
-        if unknown:
-            raise ValueError(
-                f"loss_weights: unknown terms {sorted(unknown)}; accepted terms are {sorted(DEFAULT_LOSS_WEIGHTS)}"
-            )
-        bad_weights = {k: w for k, w in self.loss_weights.items() if not _is_finite(w) or w < 0}
-        if bad_weights:
-            raise ValueError(f"loss_weights: weights must be finite numbers >= 0 (0: the term is off), got {bad_weights}")
-        if self.loss_mode not in LOSS_MODES:
-            raise ValueError(f"loss_mode: must be one of {LOSS_MODES}, got {self.loss_mode!r}")
-        if not _is_finite(self.lr_decay_factor) or not 0 < self.lr_decay_factor <= 1:
-            raise ValueError(f"lr_decay_factor: must be in (0, 1] (1: no decay), got {self.lr_decay_factor!r}")
-        if not _is_finite(self.distance_constant) or self.distance_constant <= 0:
-            raise ValueError(f"distance_constant: C_d must be a finite number > 0, got {self.distance_constant!r}")
+        if not callable(self.learning_rate):  # SB3's schedule takes Python numbers, not NumPy scalars
+            self.learning_rate = check_real("learning_rate", self.learning_rate, 0.0, accepted=LEARNING_RATE_ACCEPTED)
+        check_loss_weights(self.loss_weights, DEFAULT_LOSS_WEIGHTS)
+        check_choice("loss_mode", self.loss_mode, LOSS_MODES)
+        check_real("lr_decay_factor", self.lr_decay_factor, 0.0, 1.0, low_open=True, accepted=LR_DECAY_ACCEPTED)
+        check_real("distance_constant", self.distance_constant, 0.0, low_open=True, accepted="C_d must be a finite number > 0")
+        self.policy_kwargs["planning"].check(n_actions)
         if self.interpretability_directions is not None:
-            self._validate_directions(n_actions)
+            check_directions(self.interpretability_directions, n_actions)
 
-    def _validate_directions(self, n_actions: int) -> None:
-        """Check ``interpretability_directions``: ``{action: vector}``, one common length, finite and non-zero."""
-        directions = self.interpretability_directions
-        if not isinstance(directions, dict) or not directions:
-            raise ValueError("interpretability_directions: expected a non-empty dict {action: direction vector}")
-        try:
-            vectors = [np.asarray(v, dtype=np.float64) for v in directions.values()]
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"interpretability_directions: values must be vectors of numbers, got {directions}") from error
-        bad_actions = [a for a in directions if not _is_int(a) or not 0 <= a < n_actions]
-        lengths = {v.shape for v in vectors}
-        if bad_actions or len(lengths) != 1 or vectors[0].ndim != 1 or vectors[0].size == 0:
+    def _validate_activation(self) -> None:
+        """Accept ``policy_kwargs["activation_fn"]`` only as tanh, what every network of CRAR uses."""
+        activation = self.policy_kwargs.pop("activation_fn", th.nn.Tanh)
+        if activation is not th.nn.Tanh:
             raise ValueError(
-                f"interpretability_directions: keys must be integer actions in [0, {n_actions}) and values vectors of "
-                f"one common length k >= 1, got {directions}"
+                f"policy_kwargs['activation_fn']: CRAR's networks use tanh throughout (the paper's appendix); only "
+                f"torch.nn.Tanh is accepted, got {activation!r}"
             )
-        if not all(np.isfinite(v).all() and np.abs(v).sum() > 0 for v in vectors):
-            raise ValueError(
-                f"interpretability_directions: each direction must be finite and non-zero (its cosine with the "
-                f"abstract-state change is the loss), got {directions}"
-            )
-
-    def _validate_train_freq(self) -> None:
-        """Check the user's ``train_freq`` (before SB3 converts it to a ``TrainFreq``)."""
-        train_freq = self.train_freq
-        frequency, unit = train_freq if isinstance(train_freq, tuple) and len(train_freq) == 2 else (train_freq, "step")
-        unit = unit.value if isinstance(unit, TrainFrequencyUnit) else unit
-        if not _is_int(frequency) or frequency < 1 or unit not in ("step", "episode"):
-            raise ValueError(
-                f"train_freq: expected an integer >= 1 or a tuple (frequency >= 1, 'step' or 'episode'), got {train_freq!r}"
-            )
-        if unit == "episode" and getattr(self, "n_envs", 1) > 1:
-            raise ValueError(f"train_freq: the 'episode' unit needs a single environment, got n_envs={self.n_envs}")
 
     def _setup_model(self) -> None:
-        loading = self.__dict__.pop("_loading", False)  # set by CRAR.load
-        update = self.__dict__.pop("_loss_weights_update", None)  # CRAR.load(path, loss_weights=...)
-        if update is not None:
-            if not isinstance(update, dict):
-                raise ValueError(f"loss_weights: expected a dict {{term: weight}}, got {update!r}")
-            self.loss_weights = {**self.loss_weights, **update}
-        if loading and isinstance(self.interpretability_directions, dict):
-            # SB3 saves the hyperparameters as JSON, whose object keys are strings: the actions come back as "0", "1"
+        if isinstance(self.interpretability_directions, dict):
+            # SB3 saves the hyperparameters as JSON, whose object keys are strings: a loaded model's actions are "0", "1"
             self.interpretability_directions = {
                 int(a) if isinstance(a, str) and a.isdigit() else a: v for a, v in self.interpretability_directions.items()
             }
-        self._validate(loading)
+        self._validate()
         keep_freed_memory()
         self.policy_kwargs = {
             **self.policy_kwargs,
@@ -425,65 +338,40 @@ class CRAR(OffPolicyAlgorithm):
         return terms
 
     # -- planning settings: the policy's, changeable on a loaded model --------------------------------------------
-    def _planning_setting(self, name: str) -> Any:
-        policy = self.__dict__.get("policy")  # None until _setup_model: the constructor arguments then
-        return getattr(policy, name) if policy is not None else self.policy_kwargs.get(name, PLANNING_DEFAULTS[name])
-
-    def _set_planning_setting(self, name: str, value: Any) -> None:
-        setattr(self.policy, name, value)  # the policy validates it
-        self.policy_kwargs[name] = getattr(self.policy, name)  # what a saved model is rebuilt with
+    planning_depth = PlanningField("depth")
+    planning_branching = PlanningField("branching")
+    max_planning_nodes = PlanningField("max_nodes")
 
     @property
-    def planning_depth(self) -> int:
-        """Planning depth D used to act (0: greedy in Q); the policy's."""
-        return self._planning_setting("planning_depth")
+    def planning(self) -> PlanningSettings:
+        """How the policy plans to act (the policy's; before the policy is built, its constructor argument)."""
+        policy = self.__dict__.get("policy")
+        return policy.planning if policy is not None else self.policy_kwargs["planning"]
 
-    @planning_depth.setter
-    def planning_depth(self, depth: int) -> None:
-        self._set_planning_setting("planning_depth", depth)
+    @planning.setter
+    def planning(self, settings: PlanningSettings) -> None:
+        self.policy.planning = settings  # the policy checks it against its actions
 
-    @property
-    def planning_branching(self) -> int | list[int] | None:
-        """Actions expanded per tree level; the policy's."""
-        return self._planning_setting("planning_branching")
-
-    @planning_branching.setter
-    def planning_branching(self, branching: int | list[int] | None) -> None:
-        self._set_planning_setting("planning_branching", branching)
-
-    @property
-    def max_planning_nodes(self) -> int:
-        """The most nodes the planning tree of one observation may have; the policy's."""
-        return self._planning_setting("max_planning_nodes")
-
-    @max_planning_nodes.setter
-    def max_planning_nodes(self, max_nodes: int) -> None:
-        self._set_planning_setting("max_planning_nodes", max_nodes)
-
-    def set_planning(
-        self,
-        planning_depth: int | None = None,
-        planning_branching: int | list[int] | None | str = "unchanged",
-        max_planning_nodes: int | None = None,
-    ) -> None:
+    def set_planning(self, **changes: Any) -> None:
         """
-        Change several planning settings at once, checked together (setting them one by one may pass through a
-        combination that is refused, e.g. a deeper tree before a higher node limit).
+        Change several planning settings at once, checked together (one by one, a change may pass through a refused
+        combination, e.g. a deeper tree before a higher node limit).
 
-        :param planning_depth: the new depth (None: unchanged)
-        :param planning_branching: the new branching (``"unchanged"``: unchanged; None is a valid branching)
-        :param max_planning_nodes: the new node limit (None: unchanged)
+        :param changes: the new values, by CRAR argument (``planning_depth=6``) or field of
+            :class:`~sb3_crar.planning.PlanningSettings` (``depth=6``)
         """
-        depth = self.planning_depth if planning_depth is None else planning_depth
-        branching = self.planning_branching if planning_branching == "unchanged" else planning_branching
-        max_nodes = self.max_planning_nodes if max_planning_nodes is None else max_planning_nodes
-        check_planning_tree(branching, depth, int(self.action_space.n), max_nodes)  # type: ignore[arg-type, attr-defined]
-        # the combination is valid; get there through valid ones: the higher limit, depth 0, the branching, the depth
-        self._set_planning_setting("max_planning_nodes", max(max_nodes, self.max_planning_nodes))
-        self._set_planning_setting("planning_depth", 0)
-        self._set_planning_setting("planning_branching", branching)
-        self._set_planning_setting("planning_depth", depth)
-        self._set_planning_setting("max_planning_nodes", max_nodes)
+        self.planning = self.planning.replace(**changes)
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """
+        Save the model (SB3's ``save``), with the planning settings it acts with now.
+
+        :param path: path to the file (or a file-like object) where the model is saved
+        :param exclude: names of parameters that should be excluded in addition to the default ones
+        :param include: names of parameters that might be excluded but should be included anyway
+        """
+        self.policy_kwargs = {**self.policy_kwargs, "planning": self.policy.planning}  # the policy's constructor argument
+        super().save(path, exclude, include)
 
     @classmethod
     def load(  # type: ignore[override]
@@ -497,8 +385,10 @@ class CRAR(OffPolicyAlgorithm):
         **kwargs: Any,
     ) -> SelfCRAR:
         """
-        Load a model (SB3's ``load``); ``planning_depth``, ``planning_branching`` and ``max_planning_nodes`` given
-        here replace the saved ones, e.g. ``CRAR.load(path, planning_depth=6)``.
+        Load a model (SB3's ``load``). Keyword arguments change the loaded model's attributes, as in SB3; two of them
+        update the saved value, as the constructor's arguments update the defaults: ``loss_weights`` changes the
+        terms it names, and ``planning_depth``, ``planning_branching``, ``max_planning_nodes`` the planning settings,
+        e.g. ``CRAR.load(path, planning_depth=6)``. Every setting is checked before the model is built.
 
         :param path: path to the file (or a file-like object) to load the agent from
         :param env: the new environment to run the loaded model on
@@ -509,14 +399,23 @@ class CRAR(OffPolicyAlgorithm):
         :param kwargs: attributes to change in the loaded model
         :return: the loaded model
         """
-        planning = {name: kwargs.pop(name) for name in PLANNING_DEFAULTS if name in kwargs}
-        if "loss_weights" in kwargs:  # updates the saved weights, as in the constructor (see _setup_model)
-            kwargs["_loss_weights_update"] = kwargs.pop("loss_weights")
-        kwargs["_loading"] = True
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        if planning:
-            model.set_planning(**planning)
-        return model
+        planning = {name: kwargs.pop(name) for name in PLANNING_ARGUMENTS if name in kwargs}
+        weights = kwargs.pop("loss_weights", None)
+        if planning or weights is not None:
+            if weights is not None and not isinstance(weights, dict):
+                raise ValueError(f"loss_weights: expected a dict {{term: weight}}, got {weights!r}")
+            data, _, _ = load_from_zip_file(path, device=device, custom_objects=custom_objects)
+            assert data is not None, f"{path}: no data in the saved model"
+            if hasattr(path, "seek"):
+                path.seek(0)
+            # SB3's custom_objects replace saved values: here, the saved ones updated with the changes
+            custom_objects = dict(custom_objects or {})
+            if planning:
+                saved = data["policy_kwargs"]
+                custom_objects["policy_kwargs"] = {**saved, "planning": saved["planning"].replace(**planning)}
+            if weights is not None:
+                custom_objects["loss_weights"] = {**data["loss_weights"], **weights}
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     # -- training ----------------------------------------------------------------------------------------------------
     def _on_step(self) -> None:
@@ -718,171 +617,6 @@ class CRAR(OffPolicyAlgorithm):
         else:
             action, state = self.policy.predict(observation, state, episode_start, deterministic)
         return action, state
-
-    def learn(
-        self: SelfCRAR,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "CRAR",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfCRAR:
-        """
-        Train by interacting with the environment (see SB3's ``OffPolicyAlgorithm.learn``).
-
-        To resume a run from a checkpoint (``CheckpointCallback(save_replay_buffer=True)``): ``CRAR.load(path, env)``,
-        ``load_replay_buffer(...)``, then ``learn(remaining_timesteps, reset_num_timesteps=False)``: the counters, the
-        exploration and learning-rate schedules and the target refresh phase go on as in an uninterrupted run.
-
-        :param total_timesteps: number of environment steps (added to ``num_timesteps`` when not resetting)
-        :param callback: callback(s) called after every environment step
-        :param log_interval: dump the logs every ``log_interval`` episodes
-        :param tb_log_name: the name of the run for TensorBoard logging
-        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
-        :param progress_bar: Display a progress bar using tqdm and rich.
-        :return: the trained model
-        """
-        try:
-            return super().learn(
-                total_timesteps=total_timesteps,
-                callback=callback,
-                log_interval=log_interval,
-                tb_log_name=tb_log_name,
-                reset_num_timesteps=reset_num_timesteps,
-                progress_bar=progress_bar,
-            )
-        finally:
-            self._rollout_start = self.num_timesteps  # no rollout is left half done after learn() returns
-
-    def collect_rollouts(
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        train_freq: TrainFreq,
-        replay_buffer: ReplayBuffer,
-        action_noise: ActionNoise | None = None,
-        learning_starts: int = 0,
-        log_interval: int | None = None,
-    ) -> RolloutReturn:
-        # A model saved during the rollout (CheckpointCallback, EvalCallback) knows where the rollout began, so that
-        # resuming it finishes the rollout's work (see _setup_learn).
-        self._rollout_start = self.num_timesteps
-        return super().collect_rollouts(env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval)
-
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        total_timesteps, callback = super()._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
-        # Callbacks run after an environment step but before its progress and exploration update and before the
-        # rollout's gradient steps: a checkpoint saved then misses them. Resuming it does them first.
-        collected = self.num_timesteps - getattr(self, "_rollout_start", self.num_timesteps)
-        self._rollout_start = self.num_timesteps
-        if not reset_num_timesteps and collected > 0:
-            self._finish_interrupted_rollout(collected)
-        return total_timesteps, callback
-
-    def _finish_interrupted_rollout(self, collected: int) -> None:
-        """
-        The work an uninterrupted run did after the step at which a checkpoint was saved: that step's progress and
-        exploration update and, when the rollout was complete (``train_freq`` in steps), its gradient steps.
-
-        :param collected: environment steps (times the number of envs) of the interrupted rollout
-        """
-        self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-        self._on_step()
-        train_freq = self.train_freq
-        complete = (
-            isinstance(train_freq, TrainFreq)
-            and train_freq.unit == TrainFrequencyUnit.STEP
-            and collected >= train_freq.frequency * self.n_envs
-        )
-        if complete and self.num_timesteps > self.learning_starts:
-            gradient_steps = self.gradient_steps if self.gradient_steps >= 0 else collected
-            if gradient_steps > 0:
-                self.train(gradient_steps=gradient_steps, batch_size=self.batch_size)
-
-    def _setup_offline_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback,
-        reset_num_timesteps: bool,
-        tb_log_name: str,
-        progress_bar: bool,
-    ) -> tuple[int, BaseCallback]:
-        """SB3's ``_setup_learn``, with no environment reset when the model has no environment (offline training)."""
-        if self.env is not None:
-            total_timesteps, callback = super()._setup_learn(
-                total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-            )
-            return total_timesteps, callback
-        self.start_time = time.time_ns()
-        if self.ep_info_buffer is None or reset_num_timesteps:
-            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
-            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
-        if reset_num_timesteps:
-            self.num_timesteps = 0
-            self._episode_num = 0
-        else:
-            total_timesteps += self.num_timesteps
-        self._total_timesteps = total_timesteps
-        self._num_timesteps_at_start = self.num_timesteps
-        if not self._custom_logger:
-            self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
-        return total_timesteps, self._init_callback(callback, progress_bar)
-
-    def learn_offline(
-        self: SelfCRAR,
-        gradient_steps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1000,
-        tb_log_name: str = "CRAR",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfCRAR:
-        """
-        Train for ``gradient_steps`` gradient steps on the replay buffer alone, with no environment step (batch RL).
-
-        Fill the buffer first (:func:`sb3_crar.offline.collect_random_transitions`, or ``load_replay_buffer``).
-        Callbacks are called after every gradient step, so ``EvalCallback(eval_env, eval_freq=2000)`` evaluates
-        every 2000 gradient steps. In this mode ``num_timesteps`` (the logger's x-axis and the progress of the
-        learning-rate schedule) counts gradient steps. No environment is needed (a model loaded without one trains);
-        ``reset_num_timesteps=False`` resumes a run: ``gradient_steps`` more steps, on the same schedules.
-
-        :param gradient_steps: number of gradient steps
-        :param callback: callback(s) called after every gradient step
-        :param log_interval: dump the logs every ``log_interval`` gradient steps
-        :param tb_log_name: the name of the run for TensorBoard logging
-        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
-        :param progress_bar: Display a progress bar using tqdm and rich.
-        :return: the trained model
-        """
-        if not _is_int(gradient_steps) or gradient_steps < 1:
-            raise ValueError(f"gradient_steps: must be an integer >= 1, got {gradient_steps!r}")
-        if self.replay_buffer is None or self.replay_buffer.size() == 0:
-            raise ValueError("replay buffer: empty; collect transitions (collect_random_transitions) or load a buffer first")
-        total, callback = self._setup_offline_learn(gradient_steps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        callback.on_training_start(locals(), globals())
-        while self.num_timesteps < total:
-            self.num_timesteps += 1
-            self._rollout_start = self.num_timesteps  # nothing is left undone when a callback saves the model
-            self._update_current_progress_remaining(self.num_timesteps, total)
-            self.train(1, self.batch_size)
-            callback.update_locals(locals())
-            if not callback.on_step():
-                break
-            if log_interval > 0 and self.num_timesteps % log_interval == 0:
-                self.logger.record("train/n_updates", self._n_updates)
-                self.logger.dump(step=self.num_timesteps)
-        callback.on_training_end()
-        return self
 
     def _excluded_save_params(self) -> list[str]:
         return [

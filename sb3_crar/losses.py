@@ -1,12 +1,18 @@
 """
-The losses of CRAR, one function per equation of the paper (section "Learning the model").
+The losses of CRAR, one function per equation of the paper (section "Learning the model"), and :data:`LOSS_TERMS`,
+the one table of the terms of the combined loss: each term's key (in ``loss_weights`` and in the logs, as
+``train/<key>_loss``), its function here, the paper's symbol, its equation (the function's docstring) and its
+default weight.
 
 Every function takes tensors the policy has already computed (abstract states, head outputs), so one forward pass
 of a batch serves every term. Abstract states may be vectors ``(batch, n)`` or structured maps ``(batch, C, h, w)``;
 norms are taken over all the features of a sample. Each function returns a scalar (the mean over the batch).
 """
 
+import dataclasses
+import inspect
 import math
+from collections.abc import Callable
 
 import torch as th
 from torch.nn import functional as F
@@ -65,10 +71,11 @@ def discount_loss(predicted: th.Tensor, discounts: th.Tensor) -> th.Tensor:
 
 def transition_loss(x: th.Tensor, tau: th.Tensor, x_next: th.Tensor, not_terminal: th.Tensor) -> th.Tensor:
     """
-    L_τ(θe, θτ) = |e(s; θe) + τ(e(s; θe), a; θτ) − e(s'; θe)|², not applied when γ = 0 (terminal transitions).
+    L_τ(θe, θτ) = |e(s; θe) + τ(e(s; θe), a; θτ) − e(s'; θe)|²
 
-    The squared error is averaged over the features of a sample (as a mean squared error) and over the non-terminal
-    samples of the batch. Gradients flow into e(s') too (no stop-gradient), as in the reference implementation.
+    Not applied when γ = 0 (terminal transitions). The squared error is averaged over the features of a sample (as
+    a mean squared error) and over the non-terminal samples of the batch. Gradients flow into e(s') too (no
+    stop-gradient), as in the reference implementation.
 
     :param x: e(s), shape ``(batch, *latent)``
     :param tau: τ(e(s), a), same shape
@@ -103,11 +110,12 @@ def distinct_states_loss(
 
 def ball_loss(x: th.Tensor) -> th.Tensor:
     """
-    L_d2(θe) = max(‖e(s1; θe)‖∞² − 1, 0): keeps abstract states inside the L∞ ball of radius 1.
+    L_d2(θe) = max(‖e(s1; θe)‖∞² − 1, 0)
 
-    A structured abstract state ``(batch, C, h, w)`` is a feature vector of C channels at each of its h × w
-    locations: the L∞ norm is taken over the channels at each location and the penalty averaged over the locations,
-    as in the paper's reference code (one max over all C·h·w features would penalise a single location per sample).
+    Keeps abstract states inside the L∞ ball of radius 1. A structured abstract state ``(batch, C, h, w)`` is a
+    feature vector of C channels at each of its h × w locations: the L∞ norm is taken over the channels at each
+    location and the penalty averaged over the locations, as in the paper's reference code (one max over all C·h·w
+    features would penalise a single location per sample).
 
     :param x: e(s), shape ``(batch, n)`` or ``(batch, C, h, w)``
     :return: the mean penalty
@@ -144,11 +152,61 @@ def interpretability_loss(
 
 def reconstruction_loss(decoded: th.Tensor, observations: th.Tensor) -> th.Tensor:
     """
-    L_ae(θe, θd) = ‖d(e(s; θe); θd) − s‖² / n: the auto-encoder loss of the paper's ablation (appendix), used in
-    place of L_d to show that reconstruction does not keep abstract states apart.
+    L_ae(θe, θd) = ‖d(e(s; θe); θd) − s‖² / n
+
+    The auto-encoder loss of the paper's ablation (appendix), used in place of L_d to show that reconstruction does
+    not keep abstract states apart.
 
     :param decoded: d(e(s)), shape ``(batch, *obs_shape)``
     :param observations: s as the encoder sees it (preprocessed, images in [0, 1]), same shape
     :return: the mean squared error over the features and the batch
     """
     return F.mse_loss(decoded, observations)
+
+
+@dataclasses.dataclass(frozen=True)
+class LossTerm:
+    """
+    One term of CRAR's combined loss, the weighted sum ``Σ_term loss_weights[term] · term``.
+
+    :param key: the term's name in ``loss_weights`` and in the logs (``train/<key>_loss``)
+    :param function: the function of this module that computes it
+    :param symbol: the paper's name of the term
+    :param default_weight: its weight by default (0: off)
+    :param note: what the weight stands for in the paper, where it is more than a weight
+    """
+
+    key: str
+    function: Callable[..., th.Tensor]
+    symbol: str
+    default_weight: float
+    note: str = ""
+
+    @property
+    def equation(self) -> str:
+        """The term's equation: the first line of its function's docstring."""
+        return (inspect.getdoc(self.function) or "").splitlines()[0]
+
+
+#: The terms of the combined loss. Their order is the order of the weighted sum and, in ``loss_mode="separate"``, of
+#: the per-term optimizer steps.
+LOSS_TERMS: tuple[LossTerm, ...] = (
+    LossTerm("mf", model_free_loss, "L_mf", 1.0),
+    LossTerm("reward", reward_loss, "L_ρ", 1.0),
+    LossTerm("discount", discount_loss, "L_g", 1.0),
+    LossTerm("transition", transition_loss, "L_τ", 1.0),
+    LossTerm("random_pairs", distinct_states_loss, "L_d1", 1.0, "s1, s2: random states of the replay memory"),
+    LossTerm("successive_pairs", distinct_states_loss, "L'_d1", 0.2, "β; s1, s2: successive states s, s'"),
+    LossTerm("ball", ball_loss, "L_d2", 1.0),
+    LossTerm(
+        "interpretability", interpretability_loss, "L_interpr", 0.5, "α_interpr / α; only with interpretability_directions"
+    ),
+    LossTerm("reconstruction", reconstruction_loss, "L_ae", 0.0, "the auto-encoder ablation (appendix), with a decoder"),
+)
+
+#: How the terms are minimised: ``"sum"``, one optimizer step on their weighted sum; ``"separate"``, the reference
+#: code's scheme, one optimizer per term stepped in sequence on the same batch.
+LOSS_MODES = ("sum", "separate")
+
+#: The default weight of each term, by key.
+DEFAULT_LOSS_WEIGHTS: dict[str, float] = {term.key: term.default_weight for term in LOSS_TERMS}

@@ -14,10 +14,12 @@ does not depend on d, so the same tree serves every Q̂^d of the sum; the backup
 every remaining depth k, V_k(node) = max_{a' ∈ A*} Q̂^k(node, a').
 """
 
-from typing import Protocol
+import dataclasses
+from typing import Any, Protocol
 
-import numpy as np
 import torch as th
+
+from sb3_crar.validation import check_int, is_int
 
 
 class AbstractModel(Protocol):
@@ -61,16 +63,15 @@ def resolve_branching(branching: int | list[int] | tuple[int, ...] | None, depth
     :param n_actions: number of discrete actions
     :return: the branching factor of each level, a list of length ``depth``
     """
-    if not isinstance(depth, (int, np.integer)) or isinstance(depth, bool) or depth < 0:
-        raise ValueError(f"planning_depth: must be an integer >= 0, got {depth!r}")
+    check_int("planning_depth", depth, 0)
     values: list[int] = []
     if branching is None:
         levels = [n_actions] + [min(2, n_actions)] * max(depth - 1, 0)
-    elif isinstance(branching, (int, np.integer)) and not isinstance(branching, bool):
+    elif is_int(branching):
         levels = [n_actions] + [int(branching)] * max(depth - 1, 0)
         values = [int(branching)]
     elif isinstance(branching, (list, tuple)):
-        if not all(isinstance(b, (int, np.integer)) and not isinstance(b, bool) for b in branching):
+        if not all(is_int(b) for b in branching):
             raise TypeError(f"planning_branching: a list must hold integers, one per tree level, got {branching!r}")
         values = [int(b) for b in branching]
         if len(values) < depth:
@@ -123,10 +124,9 @@ def check_planning_tree(
     :return: the resolved branching, as :func:`resolve_branching`
     :raises ValueError: on an invalid setting, or when the tree has more than ``max_nodes`` nodes
     """
-    if not isinstance(max_nodes, (int, np.integer)) or isinstance(max_nodes, bool) or max_nodes < 1:
-        raise ValueError(f"max_planning_nodes: must be an integer >= 1 (e.g. 10**7), got {max_nodes!r}")
+    check_int("max_planning_nodes", max_nodes, 1, "must be an integer >= 1 (e.g. 10**7)")
     advice = "lower planning_depth or planning_branching, or raise max_planning_nodes"
-    if isinstance(depth, (int, np.integer)) and not isinstance(depth, bool) and depth >= max_nodes:
+    if is_int(depth) and depth >= max_nodes:
         # every level holds at least one node: refuse before building a list of ``depth`` entries
         raise ValueError(
             f"planning_depth={depth}: the planning tree has at least {depth + 1:,} nodes per observation, more than "
@@ -145,6 +145,72 @@ def check_planning_tree(
                 f"max_planning_nodes={max_nodes:,}; {advice}"
             )
     return levels
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanningSettings:
+    """
+    How a policy plans to act: one value, checked when it is built (``depth`` and ``max_nodes``) and when a policy
+    takes it (:meth:`check`: the branching against the number of actions, the tree's size against ``max_nodes``).
+    CRAR's arguments ``planning_depth``, ``planning_branching`` and ``max_planning_nodes`` are its fields (see
+    :data:`ARGUMENTS`); errors name those arguments.
+
+    :param depth: planning depth D (0: act greedily on Q)
+    :param branching: actions expanded per tree level (see :func:`resolve_branching`): None (all at the root, 2
+        below), an int b (all at the root, b below) or a list with one entry per level
+    :param max_nodes: the most nodes the planning tree of one observation may have (the root included); the tree is
+        expanded whole, so its size is the time and memory of one action
+    """
+
+    depth: int = 1
+    branching: int | list[int] | None = None
+    max_nodes: int = MAX_PLANNING_NODES
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "depth", check_int("planning_depth", self.depth, 0))
+        object.__setattr__(
+            self, "max_nodes", check_int("max_planning_nodes", self.max_nodes, 1, "must be an integer >= 1 (e.g. 10**7)")
+        )
+        if isinstance(self.branching, (list, tuple)):
+            object.__setattr__(self, "branching", list(self.branching))
+
+    def check(self, n_actions: int) -> list[int]:
+        """
+        :param n_actions: the number of actions of the policy that plans with these settings
+        :return: the branching of each tree level (:func:`check_planning_tree`)
+        :raises ValueError: for a branching that does not fit the actions, or a tree of more than ``max_nodes`` nodes
+        """
+        return check_planning_tree(self.branching, self.depth, n_actions, self.max_nodes)
+
+    def replace(self, **changes: Any) -> "PlanningSettings":
+        """
+        :param changes: new values, by field name (``depth=6``) or by CRAR argument name (``planning_depth=6``)
+        :return: a copy with the changes (checked as a whole: no order of changes passes through a refused setting)
+        """
+        return dataclasses.replace(self, **{ARGUMENTS.get(name, name): value for name, value in changes.items()})
+
+
+#: CRAR's argument for each field of :class:`PlanningSettings`.
+ARGUMENTS: dict[str, str] = {"planning_depth": "depth", "planning_branching": "branching", "max_planning_nodes": "max_nodes"}
+
+
+class PlanningField:
+    """
+    One field of an object's ``planning`` (:class:`PlanningSettings`) as an attribute of that object:
+    ``model.planning_depth`` reads ``model.planning.depth``, and ``model.planning_depth = 6`` sets ``model.planning`` to
+    a copy with the new depth (checked by whatever sets ``planning``).
+
+    :param field: the field of :class:`PlanningSettings`
+    """
+
+    def __init__(self, field: str):
+        self.field = field
+
+    def __get__(self, obj: Any, objtype: type | None = None) -> Any:
+        return self if obj is None else getattr(obj.planning, self.field)
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        obj.planning = obj.planning.replace(**{self.field: value})
 
 
 def plan(

@@ -11,8 +11,9 @@ environments are registered, then hands the command line to the zoo's own ``trai
     python -m sb3_crar.zoo optimize --env CartPole-v1 --storage crar_cartpole.log --study-name crar-cartpole
 
 Every zoo flag passes through. Only defaults change: ``--algo crar`` when no ``--algo`` is given;
-``-conf`` defaults to the hyperparameter file shipped in this package, ``sb3_crar/crar.yml`` (package data, so an
-installed wheel has it too; the zoo would look for a ``crar.yml`` inside its own package); ``enjoy`` reads
+``-conf`` defaults to the repository's hyperparameter file ``zoo_configs/crar.yml``, which the package ships as
+``sb3_crar.zoo_configs`` (so an installed wheel has it too; the zoo would look for a ``crar.yml`` inside its own
+package); ``enjoy`` reads
 ``-f logs`` (the zoo's training folder) rather than downloading from the Hugging Face hub; ``optimize`` is
 ``train`` with ``--optimize-hyperparameters``. A ``--storage`` path ending in ``.log`` is an Optuna journal file,
 which several workers on one machine can share (the zoo's own support).
@@ -33,7 +34,9 @@ from sb3_crar.crar import CRAR
 
 ALGO = "crar"
 COMMANDS = ("train", "enjoy", "optimize")
-#: The hyperparameter file, package data of ``sb3_crar`` (``[tool.setuptools.package-data]`` in pyproject.toml).
+#: The hyperparameter file: ``zoo_configs/crar.yml``, installed as package data of ``sb3_crar.zoo_configs``
+#: (``[tool.setuptools.package-dir]`` in pyproject.toml).
+CONFIG_PACKAGE = "sb3_crar.zoo_configs"
 CONFIG_NAME = "crar.yml"
 #: Prefix of the sampled loss weights in the Optuna trial's parameters.
 LOSS_WEIGHT_PREFIX = "loss_weight_"
@@ -41,12 +44,12 @@ LOSS_WEIGHT_PREFIX = "loss_weight_"
 
 def default_config() -> Path | None:
     """
-    The default hyperparameter file: ``crar.yml`` among the ``sb3_crar`` package's resources, wherever the package is
-    installed (an editable checkout or a wheel).
+    The default hyperparameter file: ``crar.yml`` among the ``sb3_crar.zoo_configs`` resources, wherever the package
+    is installed (an editable checkout, where it is the repository's ``zoo_configs/crar.yml``, or a wheel).
 
     :return: its path, or None if the installed package lacks it
     """
-    resource = resources.files("sb3_crar") / CONFIG_NAME
+    resource = resources.files(CONFIG_PACKAGE) / CONFIG_NAME
     if not resource.is_file():
         return None
     return Path(str(resource))
@@ -88,8 +91,7 @@ def convert_crar_params(
         weights[name[len(LOSS_WEIGHT_PREFIX) :]] = hyperparams.pop(name)
     if weights:
         hyperparams["loss_weights"] = weights
-    # Always a fresh dict: CRAR writes its planning settings into the policy_kwargs it is given.
-    kwargs = {k: v for k, v in (policy_kwargs or {}).items() if k not in ("planning_depth", "planning_branching")}
+    kwargs = dict(policy_kwargs or {})  # a fresh dict: the configuration's stays as it is
     if "latent_dim" in hyperparams:
         kwargs["latent_dim"] = hyperparams.pop("latent_dim")
     if kwargs:

@@ -1,6 +1,7 @@
 """
 What the tests share: one torch thread (the suite stays fast when the machine's 2 cores are shared), the tiny CRAR
-settings of the short training runs, and the helper that runs an example script.
+settings of the short training runs, ``make_crar`` (a CRAR model, MlpPolicy on CartPole unless told otherwise) and
+the helper that runs an example script.
 """
 
 import os
@@ -12,6 +13,10 @@ from typing import Any
 
 import pytest
 import torch as th
+from gymnasium import Env
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_crar import CRAR
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,26 +29,35 @@ def pytest_configure(config):
 
 
 @pytest.fixture
-def tiny_settings() -> dict[str, Any]:
+def make_crar() -> Callable[..., CRAR]:
     """
-    CRAR keyword arguments of a tiny training run (a fresh copy for each test).
+    Build CRAR models: ``make_crar(policy="MlpPolicy", env="CartPole-v1", *, tiny=False, **kwargs)`` is
+    ``CRAR(policy, env, **kwargs)``; ``tiny=True`` merges :data:`TINY_SETTINGS` in first (``kwargs`` win).
 
-    :return: the keyword arguments
+    :return: the builder
     """
-    return dict(TINY_SETTINGS)
+
+    def make(
+        policy: str | type = "MlpPolicy", env: str | Env | VecEnv = "CartPole-v1", *, tiny: bool = False, **kwargs: Any
+    ) -> CRAR:
+        return CRAR(policy, env, **((TINY_SETTINGS if tiny else {}) | kwargs))
+
+    return make
 
 
 @pytest.fixture
 def run_example() -> Callable[..., subprocess.CompletedProcess]:
     """
-    Run ``examples/<script>`` in a subprocess from the repository root, one OpenMP thread, and check that it succeeds.
+    Run an example script, ``python -m examples.<module>``, in a subprocess from the repository root, one OpenMP
+    thread, and check that it succeeds.
 
-    :return: ``run(script, *args, timeout=300)``, which returns the completed process (its output captured as text)
+    :return: ``run(module, *args, timeout=300)`` (``module`` as in ``"catcher"``), which returns the completed process
+        (its output captured as text)
     """
 
-    def run(script: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    def run(module: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
         completed = subprocess.run(
-            [sys.executable, str(ROOT / "examples" / script), *args],
+            [sys.executable, "-m", f"examples.{module}", *args],
             cwd=ROOT,
             capture_output=True,
             text=True,

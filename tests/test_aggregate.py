@@ -1,17 +1,16 @@
-"""examples/aggregate.py: statistics over seeds of synthetic per-seed run files (small bootstraps, so it stays fast)."""
+"""
+Statistics over seeds (:mod:`examples.stats`, checked against rliable) and the key maze's aggregation
+(:mod:`examples.key_maze_summary`) of synthetic per-seed run files (small bootstraps, so it stays fast). The
+aggregation's command line runs in ``tests/test_examples.py``.
+"""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("aggregate", ROOT / "examples" / "aggregate.py")
-assert _spec is not None and _spec.loader is not None
-aggregate = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(aggregate)
+from examples import key_maze_summary, records, stats
 
 CRAR_POLICIES = ("crar_D0", "crar_D1", "crar_D3", "crar_D6", "model_based_D3")
 #: Mean level of each synthetic policy: crar_D1 is crar_D0 exactly (an identical pair), crar_D3 is far above ddqn.
@@ -21,6 +20,7 @@ REPS = 50
 
 
 def _run_file(kind: str, seed: int) -> dict:
+    """A synthetic run file of the key maze (:mod:`examples.key_maze`'s format)."""
     rng = np.random.default_rng(seed)
     noise = {name: 0.05 * rng.standard_normal(EPOCHS + 2) for name in LEVEL}
     noise["crar_D1"] = noise["crar_D0"]  # identical to crar_D0, seed by seed
@@ -39,7 +39,12 @@ def _run_file(kind: str, seed: int) -> dict:
         "experiment": "key_maze",
         "kind": kind,
         "seed": seed,
-        "meta": {"argv": ["examples/key_maze.py", "--seed", str(seed)], "commit": "abc1234", "machine": {}, "started": "now"},
+        "meta": {
+            "argv": ["python", "-m", "examples.key_maze", "--seed", str(seed)],
+            "commit": "abc1234",
+            "machine": {},
+            "started": "now",
+        },
         "settings": {"gradient_steps": 100 * EPOCHS, "eval_freq": 100, "agent": kind},
         "history": history,
         "final": final,
@@ -47,7 +52,15 @@ def _run_file(kind: str, seed: int) -> dict:
     }
 
 
-def _write_runs(folder: Path, seeds=range(5), missing: tuple[str, int] | None = None) -> Path:
+def write_runs(folder: Path, seeds=range(5), missing: tuple[str, int] | None = None) -> Path:
+    """
+    Write synthetic key-maze run files, crar and ddqn, one per seed.
+
+    :param folder: the experiment's folder (``runs/`` is made in it)
+    :param seeds: the seeds
+    :param missing: a (kind, seed) left out
+    :return: ``folder``
+    """
     runs = folder / "runs"
     runs.mkdir(parents=True)
     for kind in ("crar", "ddqn"):
@@ -57,32 +70,33 @@ def _write_runs(folder: Path, seeds=range(5), missing: tuple[str, int] | None = 
     return folder
 
 
-def _comparison(result: dict, policy: str, baseline: str, measure: str) -> dict:
+def comparison(result: dict, policy: str, baseline: str, measure: str) -> dict:
+    """The one comparison of ``policy`` against ``baseline`` on ``measure`` in an aggregation's result."""
     (row,) = [r for r in result["comparisons"] if (r["policy"], r["baseline"], r["measure"]) == (policy, baseline, measure)]
     return row
 
 
 def test_policies_and_good_action_keys():
-    assert aggregate.good_action_key("ddqn", "ddqn") == "good_action_rate_D0"
-    assert aggregate.good_action_key("crar_D3", "crar") == "good_action_rate_D3"
-    assert aggregate.good_action_key("model_based_D3", "crar") == "good_action_rate_model_based_D3"
+    assert key_maze_summary.good_action_key("ddqn", "ddqn") == "good_action_rate_D0"
+    assert key_maze_summary.good_action_key("crar_D3", "crar") == "good_action_rate_D3"
+    assert key_maze_summary.good_action_key("model_based_D3", "crar") == "good_action_rate_model_based_D3"
     kinds = {p: "crar" for p in CRAR_POLICIES} | {"ddqn": "ddqn"}
-    pairs = aggregate.claim_pairs(kinds)
+    pairs = key_maze_summary.claim_pairs(kinds)
     assert len(pairs) == 9
     assert {p for p, _ in pairs} == {"crar_D1", "crar_D3", "crar_D6"}
     assert {b for _, b in pairs} == {"crar_D0", "ddqn", "model_based_D3"}
-    assert aggregate.running_mean([1.0, 2.0, 3.0], window=2) == [1.0, 1.5, 2.5]
+    assert key_maze_summary.running_mean([1.0, 2.0, 3.0], window=2) == [1.0, 1.5, 2.5]
 
 
 def test_aggregate_five_seeds(tmp_path):
-    folder = _write_runs(tmp_path / "key_maze")
-    runs = aggregate.load_runs(folder)
+    folder = write_runs(tmp_path / "key_maze")
+    runs = records.load_runs(folder)
     assert [(r["kind"], r["seed"]) for r in runs] == [("crar", s) for s in range(5)] + [("ddqn", s) for s in range(5)]
-    result = aggregate.aggregate(folder, reps=REPS)
+    result = key_maze_summary.aggregate(folder, reps=REPS)
     assert list(result["policies"]) == [*CRAR_POLICIES, "ddqn"]
     for policy, row in result["policies"].items():
         assert row["seeds"] == [0, 1, 2, 3, 4]
-        for measure in aggregate.MEASURES:
+        for measure in key_maze_summary.MEASURES:
             estimate = row[measure]
             assert estimate["n"] == 5
             for key in ("mean", "iqm"):
@@ -96,41 +110,24 @@ def test_aggregate_five_seeds(tmp_path):
     assert result["policies"]["ddqn"]["good_action_rate"]["values"][0] == pytest.approx(ddqn_rate)
     model_based_rate = crar0["diagnostics"]["held_out_mazes"]["good_action_rate_model_based_D3"]
     assert result["policies"]["model_based_D3"]["good_action_rate"]["values"][0] == pytest.approx(model_based_rate)
-    for measure in aggregate.MEASURES:
-        separated = _comparison(result, "crar_D3", "ddqn", measure)
+    for measure in key_maze_summary.MEASURES:
+        separated = comparison(result, "crar_D3", "ddqn", measure)
         assert separated["separate"] and separated["higher"] == "crar_D3"
         assert separated["probability_of_improvement"] == pytest.approx(1.0)
         assert "intervals separate (crar_D3 higher)" in separated["sentence"]
-        identical = _comparison(result, "crar_D1", "crar_D0", measure)
+        identical = comparison(result, "crar_D1", "crar_D0", measure)
         assert not identical["separate"] and identical["higher"] is None
         assert identical["probability_of_improvement"] == pytest.approx(0.5)
         assert "intervals overlap" in identical["sentence"]
     curve = result["curves"]["crar_D3"]
     assert curve["n"] == 5 and curve["gradient_steps"] == [100 * (e + 1) for e in range(EPOCHS)]
     assert all(lo <= m <= hi for lo, m, hi in zip(curve["ci_low"], curve["iqm"], curve["ci_high"], strict=True))
-    assert result["runs"][0]["commit"] == "abc1234" and result["runs"][0]["argv"][0] == "examples/key_maze.py"
+    assert result["runs"][0]["commit"] == "abc1234" and result["runs"][0]["argv"][2] == "examples.key_maze"
     assert result["settings"] == {"eval_freq": 100, "gradient_steps": 100 * EPOCHS}
     assert set(result["settings_differing"]) == {"agent"}
     # reproducible: a fixed bootstrap seed gives the same numbers
-    again = aggregate.aggregate(folder, reps=REPS)
+    again = key_maze_summary.aggregate(folder, reps=REPS)
     assert again["policies"] == result["policies"] and again["comparisons"] == result["comparisons"]
-
-
-def test_cli_with_a_missing_seed(tmp_path, run_example):
-    folder = _write_runs(tmp_path / "key_maze", missing=("ddqn", 3))
-    (folder / "runs" / "crar_seed7.json").write_text("{ partial")  # a run being written: skipped
-    completed = run_example("aggregate.py", str(folder), "--reps", str(REPS))
-    assert "| policy | seeds |" in completed.stdout and "crar_seed7.json" in completed.stderr
-    summary = json.loads((folder / "summary.json").read_text())
-    ddqn = summary["policies"]["ddqn"]
-    assert ddqn["seeds"] == [0, 1, 2, 4] and ddqn["final_score"]["n"] == 4
-    assert summary["policies"]["crar_D3"]["final_score"]["n"] == 5
-    separated = _comparison(summary, "crar_D3", "ddqn", "final_score")
-    assert separated["n"] == [5, 4] and separated["separate"]
-    assert not _comparison(summary, "crar_D1", "crar_D0", "final_score")["separate"]
-    markdown = (folder / "summary.md").read_text()
-    assert "| ddqn | 4 (0, 1, 2, 4) |" in markdown and "crar_D3 vs ddqn (final score, 5 vs 4 seeds)" in markdown
-    assert (folder / "scores.png").stat().st_size > 0
 
 
 def test_fast_probability_of_improvement_matches_rliable():
@@ -139,9 +136,9 @@ def test_fast_probability_of_improvement_matches_rliable():
     rng = np.random.default_rng(0)
     for n_x, n_y in ((5, 5), (5, 4), (1, 3), (7, 2)):
         x, y = rng.integers(0, 4, (n_x, 2)).astype(float), rng.integers(0, 4, (n_y, 2)).astype(float)  # with ties
-        assert aggregate.fast_probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
+        assert stats.fast_probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
     x = rng.standard_normal((5, 1))
-    assert aggregate.fast_probability_of_improvement(x, x.copy()) == pytest.approx(0.5)
+    assert stats.fast_probability_of_improvement(x, x.copy()) == pytest.approx(0.5)
 
 
 def test_mean_and_iqm_are_rliables():
@@ -150,26 +147,12 @@ def test_mean_and_iqm_are_rliables():
     rng = np.random.default_rng(0)
     for shape in ((1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (7, 1), (10, 1), (5, 3)):
         for scores in (rng.standard_normal(shape), rng.integers(0, 3, shape).astype(float)):  # ties too
-            mean, iqm = aggregate._mean_and_iqm(scores)
+            mean, iqm = stats._mean_and_iqm(scores)
             assert mean == metrics.aggregate_mean(scores) and iqm == metrics.aggregate_iqm(scores), (shape, scores)
 
 
 def test_a_single_seed_never_separates(tmp_path):
-    result = aggregate.aggregate(_write_runs(tmp_path / "key_maze", seeds=[0]), reps=REPS)
+    result = key_maze_summary.aggregate(write_runs(tmp_path / "key_maze", seeds=[0]), reps=REPS)
     assert result["policies"]["crar_D3"]["final_score"]["n"] == 1
-    row = _comparison(result, "crar_D3", "ddqn", "final_score")
+    row = comparison(result, "crar_D3", "ddqn", "final_score")
     assert not row["separate"] and "not testable" in row["sentence"]
-
-
-def test_random_walk_from_another_folder(tmp_path, run_example):
-    folder = _write_runs(tmp_path / "key_maze_long", seeds=[0, 1])
-    walk_file = tmp_path / "key_maze" / "random_walk.json"
-    walk_file.parent.mkdir()
-    walk = {"seeds": [0, 1, 2], "final_score": [-3.1, -3.2, -3.3], "paper_score": [-3.0, -3.4, -3.2]}
-    walk_file.write_text(json.dumps({**walk, "meta": {"argv": ["examples/key_maze.py", "--random-walk"]}}))
-    assert aggregate.aggregate(folder, reps=REPS)["random_walk"] is None  # none in the folder itself
-    run_example("aggregate.py", str(folder), "--reps", str(REPS), "--random-walk", str(walk_file))
-    summary = json.loads((folder / "summary.json").read_text())
-    assert summary["random_walk"]["file"] == str(walk_file) and summary["random_walk"]["seeds"] == [0, 1, 2]
-    assert summary["random_walk"]["final_score"]["mean"] == pytest.approx(-3.2)
-    assert "A uniformly random policy (`examples/key_maze.py --random-walk`" in (folder / "summary.md").read_text()

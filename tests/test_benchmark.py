@@ -1,6 +1,7 @@
 """
-The benchmark script runs in quick mode and writes a complete bench.json and bench.md. A slow test (20 s to a minute):
-``pytest -m slow`` runs it.
+The benchmark (``python -m benchmarks.bench``) runs in quick mode and writes a complete bench.json and bench.md, its
+sections run alone, and the layer table (``python -m benchmarks.layers``) covers the trunk: slow tests (5 s to a
+minute each), which ``pytest -m slow`` runs. The operator timer's check is fast.
 """
 
 import json
@@ -9,6 +10,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch as th
+
+from benchmarks.step import OP_GROUPS, OperatorTimer, op_group
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = ["meta", "memory", "gradient_step", "guard", "planning", "throughput", "targets"]
@@ -23,7 +27,8 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     completed = subprocess.run(
         [
             sys.executable,
-            str(ROOT / "benchmarks" / "bench.py"),
+            "-m",
+            "benchmarks.bench",
             "--quick",
             "--baseline",
             "HEAD",
@@ -99,10 +104,11 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     assert "| ms / step |" in report and ("PASS" in report or "MISS" in report)
 
 
+@pytest.mark.slow
 def test_sections_run_alone(tmp_path):
     def bench(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run(
-            [sys.executable, str(ROOT / "benchmarks" / "bench.py"), "--quick", "--output-dir", str(tmp_path), *args],
+            [sys.executable, "-m", "benchmarks.bench", "--quick", "--output-dir", str(tmp_path), *args],
             cwd=ROOT,
             capture_output=True,
             text=True,
@@ -119,10 +125,11 @@ def test_sections_run_alone(tmp_path):
     assert refused.returncode != 0 and "guard needs gradient_step" in refused.stderr
 
 
+@pytest.mark.slow
 def test_layer_table_covers_every_layer_of_the_trunk(tmp_path):
     output = tmp_path / "layers.md"
     completed = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "layers.py"), "--batch", "2", "--repeats", "1", "--output", str(output)],
+        [sys.executable, "-m", "benchmarks.layers", "--batch", "2", "--repeats", "1", "--output", str(output)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -143,11 +150,7 @@ def test_layer_table_covers_every_layer_of_the_trunk(tmp_path):
         assert (row[4] != "-") == timed_backward and (not timed_backward or float(row[4]) > 0), row
 
 
-def test_operator_timer_times_forward_and_backward_operators(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    import torch as th
-    from step import OP_GROUPS, OperatorTimer, op_group
-
+def test_operator_timer_times_forward_and_backward_operators():
     weight = th.randn(8, 1, 2, 2, requires_grad=True)
     timer = OperatorTimer()
     with timer:

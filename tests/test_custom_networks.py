@@ -9,7 +9,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from torch import nn
 
 from sb3_crar import CRAR
-from sb3_crar.policies import DEFAULT_NET_ARCH, CRARCnnEncoder, CRARMlpEncoder, parse_net_arch
+from sb3_crar.networks import DEFAULT_NET_ARCH, CRARCnnEncoder, CRARMlpEncoder, parse_net_arch
 
 TINY = dict(buffer_size=300, learning_starts=250, batch_size=8, target_update_interval=20)
 
@@ -59,8 +59,8 @@ class WrongSizeExtractor(BaseFeaturesExtractor):
 
 
 # -- net_arch --------------------------------------------------------------------------------------------------------
-def test_net_arch_list_is_the_q_head_as_for_dqn(tmp_path):
-    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[64, 64]))
+def test_net_arch_list_is_the_q_head_as_for_dqn(tmp_path, make_crar):
+    model = make_crar(policy_kwargs=dict(net_arch=[64, 64]))
     policy = model.policy
     assert hidden_sizes(policy.q_net) == hidden_sizes(policy.q_net_target) == [64, 64]
     # every other part keeps the paper's sizes
@@ -74,16 +74,16 @@ def test_net_arch_list_is_the_q_head_as_for_dqn(tmp_path):
     assert hidden_sizes(loaded.policy.q_net) == [64, 64]
 
 
-def test_net_arch_list_on_a_structured_abstract_state():
-    model = CRAR("CnnPolicy", "CRAR/KeyMaze-v0", buffer_size=10, policy_kwargs=dict(latent_channels=3, net_arch=[16]))
+def test_net_arch_list_on_a_structured_abstract_state(make_crar):
+    model = make_crar("CnnPolicy", "CRAR/KeyMaze-v0", buffer_size=10, policy_kwargs=dict(latent_channels=3, net_arch=[16]))
     policy = model.policy
     assert hidden_sizes(policy.q_net) == hidden_sizes(policy.q_net_target) == [16]  # after the Q head's convolutions
     assert hidden_sizes(policy.reward_net) == DEFAULT_NET_ARCH["structured_head"]
 
 
-def test_net_arch_dict_keeps_per_part_control():
+def test_net_arch_dict_keeps_per_part_control(make_crar):
     arch = {"encoder": [32], "transition": [7], "reward": [6], "discount": [5], "q": [4], "decoder": [9]}
-    model = CRAR("MlpPolicy", "CartPole-v1", loss_weights={"reconstruction": 1.0}, policy_kwargs=dict(net_arch=arch))
+    model = make_crar(loss_weights={"reconstruction": 1.0}, policy_kwargs=dict(net_arch=arch))
     policy = model.policy
     assert hidden_sizes(policy.encoder) == [32] and hidden_sizes(policy.transition_net) == [7]
     assert hidden_sizes(policy.reward_net) == [6] and hidden_sizes(policy.discount_net) == [5]
@@ -104,41 +104,49 @@ def test_net_arch_dict_keeps_per_part_control():
         (64, r"net_arch: expected a list of hidden layer sizes .* or a dict with keys among"),
     ],
 )
-def test_bad_net_arch_is_refused(net_arch, match):
+def test_bad_net_arch_is_refused(net_arch, match, make_crar):
     with pytest.raises(ValueError, match=match):
-        CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=net_arch))
+        make_crar(policy_kwargs=dict(net_arch=net_arch))
+
+
+@pytest.mark.parametrize("policy, env_id", [("MlpPolicy", "CartPole-v1"), ("CnnPolicy", "CRAR/Catcher-v0")])
+def test_the_sb3_policy_kwargs_build_what_they_say(policy, env_id, make_crar):
+    """An SB3 user's policy_kwargs (those of the save/load tests): a Q head of 8, an abstract state of 8 features."""
+    policy_kwargs = dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=8))
+    model = make_crar(policy, env_id, policy_kwargs=policy_kwargs, planning_depth=1, buffer_size=10, seed=0)
+    assert hidden_sizes(model.policy.q_net) == [8] and model.policy.latent_shape == (8,)
 
 
 # -- latent_dim and features_dim -------------------------------------------------------------------------------------
-def test_features_dim_is_latent_dim_with_the_crar_encoders():
-    model = CRAR(
+def test_features_dim_is_latent_dim_with_the_crar_encoders(make_crar):
+    model = make_crar(
         "CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8))
     )
     assert isinstance(model.policy.encoder, CRARCnnEncoder)
     assert model.policy.latent_dim == 8 and model.policy.latent_shape == (8,) and model.policy.encoder.features_dim == 8
-    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(latent_dim=5, features_extractor_kwargs=dict(features_dim=5)))
+    model = make_crar(policy_kwargs=dict(latent_dim=5, features_extractor_kwargs=dict(features_dim=5)))
     assert isinstance(model.policy.encoder, CRARMlpEncoder) and model.policy.latent_shape == (5,)
     # the encoders take it themselves too (e.g. as SB3 DQN's features extractor)
     assert CRARMlpEncoder(spaces.Box(-1, 1, (4,)), features_dim=6).features_dim == 6
-    assert CRAR("MlpPolicy", "CartPole-v1").policy.latent_dim == 3  # the default
+    assert make_crar().policy.latent_dim == 3  # the default
 
 
 @pytest.mark.parametrize("extractor", [None, NatureCNN])
-def test_latent_dim_and_features_dim_that_differ_are_refused(extractor):
+def test_latent_dim_and_features_dim_that_differ_are_refused(extractor, make_crar):
     policy_kwargs = dict(latent_dim=4, features_extractor_kwargs=dict(features_dim=8))
     if extractor is not None:
         policy_kwargs["features_extractor_class"] = extractor
     with pytest.raises(ValueError, match=r"latent_dim=4 and features_extractor_kwargs\['features_dim'\]=8 disagree"):
-        CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, policy_kwargs=policy_kwargs)
+        make_crar("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, policy_kwargs=policy_kwargs)
     with pytest.raises(ValueError, match=r"latent_dim=3 and features_dim=5 disagree"):
         CRARCnnEncoder(spaces.Box(0, 1, (1, 36, 36)), latent_dim=3, features_dim=5)
     with pytest.raises(ValueError, match=r"features_extractor_kwargs\['features_dim'\]: .*integer >= 1\), got 0"):
-        CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=0)))
+        make_crar(policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=0)))
 
 
-def test_any_sb3_extractor_is_the_encoder():
+def test_any_sb3_extractor_is_the_encoder(make_crar):
     # NatureCNN gets the user's kwargs only: the abstract state has its features_dim features
-    model = CRAR(
+    model = make_crar(
         "CnnPolicy",
         "CRAR/Catcher-v0",
         buffer_size=10,
@@ -147,35 +155,35 @@ def test_any_sb3_extractor_is_the_encoder():
     assert type(model.policy.encoder) is NatureCNN and type(model.policy.encoder_target) is NatureCNN
     assert model.policy.latent_shape == (3,) and model.policy.latent_dim == 3
     # latent_dim alone becomes NatureCNN's features_dim
-    model = CRAR(
+    model = make_crar(
         "CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, policy_kwargs=dict(features_extractor_class=NatureCNN, latent_dim=5)
     )
     assert model.policy.encoder.features_dim == 5 and model.policy.latent_shape == (5,)
     # an extractor whose size is not a parameter: its own features_dim
-    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(features_extractor_class=FlattenExtractor))
+    model = make_crar(policy_kwargs=dict(features_extractor_class=FlattenExtractor))
     assert model.policy.latent_shape == (4,)
     with pytest.raises(ValueError, match="latent_dim: FlattenExtractor takes no features_dim argument"):
-        CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(features_extractor_class=FlattenExtractor, latent_dim=2))
+        make_crar(policy_kwargs=dict(features_extractor_class=FlattenExtractor, latent_dim=2))
     with pytest.raises(ValueError, match=r"WrongSizeExtractor returns features of shape \(5,\).*\(4,\)"):
-        CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(features_extractor_class=WrongSizeExtractor))
+        make_crar(policy_kwargs=dict(features_extractor_class=WrongSizeExtractor))
 
 
-def test_structured_abstract_state_with_a_custom_extractor():
+def test_structured_abstract_state_with_a_custom_extractor(make_crar):
     with pytest.raises(ValueError, match=r"latent_channels: .*exposes latent_shape.*NatureCNN has latent_shape=None"):
-        CRAR(
+        make_crar(
             "CnnPolicy",
             "CRAR/Catcher-v0",
             buffer_size=10,
             policy_kwargs=dict(features_extractor_class=NatureCNN, latent_channels=3),
         )
     with pytest.raises(ValueError, match=r"latent_channels: .*\(3, h, w\).*TinyMapEncoder has latent_shape=\(2, 9, 9\)"):
-        CRAR(
+        make_crar(
             "CnnPolicy",
             "CRAR/Catcher-v0",
             buffer_size=10,
             policy_kwargs=dict(features_extractor_class=TinyMapEncoder, latent_channels=3),
         )
-    model = CRAR(
+    model = make_crar(
         "CnnPolicy",
         "CRAR/Catcher-v0",
         planning_depth=1,
@@ -216,8 +224,8 @@ def test_crar_encoder_with_natures_strided_convolutions():
 
 
 # -- the item of the issue: NatureCNN on Atari-sized frames ----------------------------------------------------------
-def test_nature_cnn_on_84x84_frames_trains_saves_loads_and_plans(tmp_path):
-    model = CRAR(
+def test_nature_cnn_on_84x84_frames_trains_saves_loads_and_plans(tmp_path, make_crar):
+    model = make_crar(
         "CnnPolicy",
         FrameEnv(),
         planning_depth=2,
@@ -227,7 +235,7 @@ def test_nature_cnn_on_84x84_frames_trains_saves_loads_and_plans(tmp_path):
     )
     seen: list[float] = []
     hook = model.policy.encoder.cnn.register_forward_pre_hook(lambda _, args: seen.extend([args[0].min(), args[0].max()]))
-    model.learn(300)
+    model.learn(260)  # 10 gradient steps
     hook.remove()
     assert model._n_updates > 0
     # SB3's extractors get images in [0, 1] (preprocess_obs divides by 255)
@@ -243,8 +251,8 @@ def test_nature_cnn_on_84x84_frames_trains_saves_loads_and_plans(tmp_path):
     np.testing.assert_array_equal(actions, loaded_actions)
 
 
-def test_crar_encoder_rescales_to_minus_one_one():
-    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10)
+def test_crar_encoder_rescales_to_minus_one_one(make_crar):
+    model = make_crar("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10)
     seen: list[float] = []
     model.policy.encoder.trunk.register_forward_pre_hook(lambda _, args: seen.extend([args[0].min(), args[0].max()]))
     model.predict(np.full(model.observation_space.shape, 255, np.uint8), deterministic=True)

@@ -1,7 +1,9 @@
-"""Novelty-seeking planning: novelty values, the exhaustive batched search, validation, and the example run tiny."""
+"""
+Novelty-seeking planning: novelty values, the exhaustive batched search and validation (the experiment,
+:mod:`examples.exploration`, runs in ``tests/test_examples.py``).
+"""
 
 import itertools
-import json
 
 import pytest
 import torch as th
@@ -128,49 +130,3 @@ def test_blocked_move_is_not_repeated_once_observed():
     actions, scores = novelty_plan(model, x, memory.known, depth=3, observed=memory.observed)
     assert scores[0, 3].item() <= scores[0].max().item()
     assert memory.known.shape[0] == known.shape[0] + 1 and memory.observed.states.shape == (1, 2)
-
-
-def test_example_runs_tiny(tmp_path, run_example):
-    args = ["--gradient-steps", "20", "--transitions", "200", "--explore-steps", "5", "--episodes", "2"]
-    for seed in ("0", "1"):
-        run_example("exploration.py", *args, "--seed", seed, "--threads", "1", "--output-dir", str(tmp_path))
-    results = json.loads((tmp_path / "runs" / "crar_seed0.json").read_text())
-    assert results["gradient_steps"] == 20 and results["dataset"]["top_cells"] == 0
-    assert results["dataset"]["env_steps"] == 200 + results["dataset"]["rejected"]
-    assert results["meta"]["argv"][-1] == str(tmp_path) and "--seed" in results["meta"]["argv"] and results["meta"]["commit"]
-    assert set(results["policies"]) == {"novelty", "novelty_model_only", "novelty_epsilon", "random"}
-    for summary in results["policies"].values():
-        assert len(summary["top_cells_per_episode"]) == 2 and 0.0 <= summary["reach_fraction"] <= 1.0
-        assert len(summary["top_cells_by_step"]) == 6 and summary["top_cells_by_step"][0] == 0.0
-    assert (tmp_path / "abstract_states_seed0.png").stat().st_size > 0
-    run_example("exploration.py", "--aggregate", str(tmp_path))
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["seeds"] == [0, 1] and summary["policies"]["random"]["top_cells_mean"]["n"] == 2
-    assert any(row["policy"] == "novelty" and row["baseline"] == "random" for row in summary["comparisons"])
-    assert (tmp_path / "top_cells.png").stat().st_size > 0 and "| novelty |" in (tmp_path / "summary.md").read_text()
-
-
-def test_a_stopped_run_resumes_to_the_same_numbers(tmp_path, run_example):
-    args = ["--gradient-steps", "6", "--transitions", "200", "--explore-steps", "5", "--episodes", "2", "--threads", "1"]
-    run_example("exploration.py", *args, "--output-dir", str(tmp_path / "whole"))
-    cut = [*args, "--output-dir", str(tmp_path / "cut"), "--checkpoint-every", "3", "--stop-after", "0"]
-    first = run_example("exploration.py", *cut)
-    assert "stopped at gradient step 3 of 6" in first.stdout and not (tmp_path / "cut" / "runs").exists()
-    assert (tmp_path / "cut" / "checkpoints" / "crar_seed0" / "model.zip").exists()
-    second = run_example("exploration.py", *cut)
-    assert "resuming from gradient step 3 of 6" in second.stdout
-    assert not (tmp_path / "cut" / "checkpoints").exists()  # removed once the results are written
-    whole = json.loads((tmp_path / "whole" / "runs" / "crar_seed0.json").read_text())
-    resumed = json.loads((tmp_path / "cut" / "runs" / "crar_seed0.json").read_text())
-    assert [(s["from_step"], s["to_step"]) for s in resumed["meta"]["segments"]] == [(0, 3), (3, 6)]
-    assert [(s["from_step"], s["to_step"]) for s in whole["meta"]["segments"]] == [(0, 6)]
-    for key in ("meta", "train_wall_seconds", "figure"):
-        whole.pop(key), resumed.pop(key)
-    assert resumed == whole
-
-
-def test_a_checkpoint_of_other_settings_is_refused(tmp_path, run_example):
-    args = ["--transitions", "200", "--explore-steps", "2", "--episodes", "1", "--threads", "1", "--output-dir", str(tmp_path)]
-    run_example("exploration.py", *args, "--gradient-steps", "4", "--checkpoint-every", "2", "--stop-after", "0")
-    with pytest.raises(AssertionError, match="saved with other settings \\(gradient_steps\\)"):
-        run_example("exploration.py", *args, "--gradient-steps", "5", "--checkpoint-every", "2", "--stop-after", "0")

@@ -5,7 +5,8 @@ import pytest
 import torch as th
 
 from sb3_crar import CRAR
-from sb3_crar.policies import FusedModelStep, create_mlp
+from sb3_crar.inference import FusedModelStep
+from sb3_crar.networks import create_mlp
 
 
 def unfused_model_step(policy, x, actions):
@@ -51,9 +52,9 @@ def test_mlp_inference_path_sees_polyak_updates():
         th.testing.assert_close(target(x), online(x))
 
 
-def test_crar_target_networks_follow_their_refresh():
-    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=300, learning_starts=50, target_update_interval=10, seed=0)
-    model.learn(150)
+def test_crar_target_networks_follow_their_refresh(make_crar):
+    model = make_crar("CnnPolicy", "CRAR/Catcher-v0", buffer_size=300, learning_starts=130, target_update_interval=10, seed=0)
+    model.learn(150)  # 20 gradient steps, 2 refreshes
     policy = model.policy
     x = th.randn(6, policy.latent_dim)
     with th.no_grad():
@@ -62,8 +63,8 @@ def test_crar_target_networks_follow_their_refresh():
         th.testing.assert_close(policy.q_values_target(x), policy.q_values(x))
 
 
-def test_fused_model_step_matches_the_heads_through_training_and_loading(tmp_path):
-    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(latent_dim=4), buffer_size=200, learning_starts=50, seed=0)
+def test_fused_model_step_matches_the_heads_through_training_and_loading(tmp_path, make_crar):
+    model = make_crar(policy_kwargs=dict(latent_dim=4), buffer_size=200, learning_starts=50, seed=0)
     policy = model.policy
     assert isinstance(policy._fused_model_step, FusedModelStep)
     x = th.randn(10, 4)
@@ -89,12 +90,10 @@ def test_fused_model_step_matches_the_heads_through_training_and_loading(tmp_pat
     assert out[2].requires_grad
 
 
-def test_fused_model_step_only_where_it_applies():
-    structured = CRAR("CnnPolicy", "CRAR/KeyMaze-v0", policy_kwargs=dict(latent_channels=3), buffer_size=10, seed=0)
+def test_fused_model_step_only_where_it_applies(make_crar):
+    structured = make_crar("CnnPolicy", "CRAR/KeyMaze-v0", policy_kwargs=dict(latent_channels=3), buffer_size=10, seed=0)
     assert structured.policy._fused_model_step is None
-    uneven = CRAR(
-        "MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=dict(reward=[8], discount=[8, 8])), buffer_size=10, seed=0
-    )
+    uneven = make_crar(policy_kwargs=dict(net_arch=dict(reward=[8], discount=[8, 8])), buffer_size=10, seed=0)
     assert uneven.policy._fused_model_step is None
     x, actions = th.randn(3, uneven.policy.latent_dim), th.tensor([0, 1, 0])
     with th.no_grad():
@@ -105,11 +104,11 @@ def test_fused_model_step_only_where_it_applies():
 
 
 @pytest.mark.parametrize("depth", [1, 3])
-def test_planning_is_deterministic_and_matches_the_modules(depth):
+def test_planning_is_deterministic_and_matches_the_modules(depth, make_crar):
     from sb3_crar._reference import reference_plan
     from sb3_crar.planning import plan, resolve_branching
 
-    model = CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(latent_dim=3), buffer_size=10, seed=0)
+    model = make_crar(policy_kwargs=dict(latent_dim=3), buffer_size=10, seed=0)
     policy = model.policy
     x = th.randn(5, 3)
     branching = resolve_branching(None, depth, policy.n_actions)
@@ -119,21 +118,13 @@ def test_planning_is_deterministic_and_matches_the_modules(depth):
         th.testing.assert_close(first, reference_plan(policy, x, branching)[1], rtol=1e-5, atol=1e-5)
 
 
-def test_predict_in_inference_mode_interleaves_with_training_and_plain_planning():
+def test_predict_in_inference_mode_interleaves_with_training_and_plain_planning(make_crar):
     """predict() runs under inference_mode: the fused step's cache it builds there stays usable outside it (plain
     no_grad planning), and is rebuilt after the optimizer changes the heads."""
     from sb3_crar._reference import reference_plan
     from sb3_crar.planning import plan, resolve_branching
 
-    model = CRAR(
-        "MlpPolicy",
-        "CartPole-v1",
-        policy_kwargs=dict(latent_dim=4),
-        buffer_size=200,
-        learning_starts=50,
-        planning_depth=2,
-        seed=0,
-    )
+    model = make_crar(policy_kwargs=dict(latent_dim=4), buffer_size=200, learning_starts=50, planning_depth=2, seed=0)
     policy = model.policy
     env = model.get_env()
     assert env is not None

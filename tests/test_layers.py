@@ -6,7 +6,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_crar.layers import PatchConv2d, WindowMaxPool2d
-from sb3_crar.policies import ENCODER_CONVS, conv_stack
+from sb3_crar.networks import ENCODER_CONVS, conv_stack
 
 
 def _reference_conv(conv: nn.Conv2d, x: th.Tensor, pad_input, pad_output) -> th.Tensor:

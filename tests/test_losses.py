@@ -90,10 +90,10 @@ TERMS = ["mf", "reward", "discount", "transition", "random_pairs", "successive_p
 
 
 @pytest.mark.parametrize("term", TERMS)
-def test_zero_weight_removes_the_term_and_its_gradient(term):
+def test_zero_weight_removes_the_term_and_its_gradient(term, make_crar):
     """With every weight 0 but one, only that term is computed and only the heads it involves get a gradient."""
     weights = {t: 0.0 for t in TERMS} | {term: 1.0}
-    model = CRAR("MlpPolicy", "CartPole-v1", loss_weights=weights, buffer_size=100, learning_starts=0, seed=0)
+    model = make_crar(loss_weights=weights, buffer_size=100, learning_starts=0, seed=0)
     model.learn(40)  # fill the buffer a little
     if term == "ball":  # push the abstract states out of the unit ball, where L_d2 has a gradient
         with th.no_grad():
@@ -118,12 +118,12 @@ def test_zero_weight_removes_the_term_and_its_gradient(term):
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.policy.encoder.parameters())
 
 
-def test_interpretability_term_is_computed_only_with_directions():
+def test_interpretability_term_is_computed_only_with_directions(make_crar):
     kwargs = dict(buffer_size=100, learning_starts=0, seed=0)
-    model = CRAR("MlpPolicy", "CartPole-v1", **kwargs)
+    model = make_crar(**kwargs)
     model.learn(20)
     assert "interpretability" not in model.compute_losses(model.replay_buffer.sample(4))
-    model = CRAR("MlpPolicy", "CartPole-v1", interpretability_directions={0: [1.0, 0.0]}, **kwargs)
+    model = make_crar(interpretability_directions={0: [1.0, 0.0]}, **kwargs)
     model.learn(20)
     assert "interpretability" in model.compute_losses(model.replay_buffer.sample(4))
 
@@ -134,16 +134,16 @@ def test_reconstruction_loss():
     assert losses.reconstruction_loss(decoded, observations).item() == pytest.approx((1.0 + 0.25) / 4)
 
 
-def test_reconstruction_weight_builds_a_decoder_and_trains_it(tmp_path):
+def test_reconstruction_weight_builds_a_decoder_and_trains_it(tmp_path, make_crar):
     kwargs = dict(buffer_size=100, learning_starts=0, seed=0)
-    model = CRAR("MlpPolicy", "CartPole-v1", **kwargs)
+    model = make_crar(**kwargs)
     assert model.policy.decoder_net is None
     model.learn(20)
     assert "reconstruction" not in model.compute_losses(model.replay_buffer.sample(4))
     with pytest.raises(ValueError, match="decoder"):
         model.policy.decode(th.zeros(1, 3))
     weights = {"random_pairs": 0.0, "successive_pairs": 0.0, "ball": 0.0, "reconstruction": 1.0}
-    model = CRAR("MlpPolicy", "CartPole-v1", loss_weights=weights, **kwargs)
+    model = make_crar(loss_weights=weights, **kwargs)
     assert model.policy.decoder_net is not None
     model.learn(20)
     data = model.replay_buffer.sample(8)

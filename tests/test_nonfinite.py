@@ -1,5 +1,7 @@
 """A NaN or infinite loss stops training before the optimizer applies it, naming the term and the gradient step."""
 
+from collections.abc import Callable
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,11 +14,17 @@ from sb3_crar.offline import collect_random_transitions
 KWARGS = dict(buffer_size=200, learning_starts=0, batch_size=8, seed=0)
 
 
-def make_model(**kwargs) -> CRAR:
-    model = CRAR("MlpPolicy", "CartPole-v1", **(KWARGS | kwargs))
-    collect_random_transitions(model, 100)
-    model.set_logger(configure(None, [""]))
-    return model
+@pytest.fixture
+def make_model(make_crar) -> Callable[..., CRAR]:
+    """``make_model(**kwargs)``: CRAR on CartPole, 100 random transitions in its buffer, a logger that writes nothing."""
+
+    def make(**kwargs) -> CRAR:
+        model = make_crar(**(KWARGS | kwargs))
+        collect_random_transitions(model, 100)
+        model.set_logger(configure(None, [""]))
+        return model
+
+    return make
 
 
 def snapshot(model: CRAR) -> list[th.Tensor]:
@@ -32,7 +40,7 @@ def test_is_a_floating_point_error():
 
 
 @pytest.mark.parametrize("loss_mode", ["sum", "separate"])
-def test_nan_rewards_stop_training_before_the_step(loss_mode):
+def test_nan_rewards_stop_training_before_the_step(loss_mode, make_model):
     model = make_model(loss_mode=loss_mode)
     model.train(3, 8)  # clean data: trains
     model.replay_buffer.rewards[:100] = np.nan
@@ -47,7 +55,7 @@ def test_nan_rewards_stop_training_before_the_step(loss_mode):
     assert all(th.equal(a, state["square_avg"]) for a, state in zip(square_avgs, states, strict=True))
 
 
-def test_every_non_finite_term_is_named():
+def test_every_non_finite_term_is_named(make_model):
     model = make_model()
     model.replay_buffer.observations[:100] = np.inf  # the encoder's output, and every term, is NaN
     before = snapshot(model)
@@ -59,7 +67,7 @@ def test_every_non_finite_term_is_named():
     assert_unchanged(model, before)
 
 
-def test_infinite_reward_is_caught():
+def test_infinite_reward_is_caught(make_model):
     model = make_model(loss_weights={"mf": 0.0})  # the reward term alone sees the reward
     model.replay_buffer.rewards[:100] = np.inf
     with pytest.raises(NonFiniteLossError, match="'reward': inf"):
@@ -79,8 +87,8 @@ class NanRewardAfter(gym.Wrapper):
         return obs, (np.nan if self.steps > self.after else reward), terminated, truncated, info
 
 
-def test_learn_stops_on_nan_rewards_from_the_environment():
-    model = CRAR("MlpPolicy", NanRewardAfter(gym.make("CartPole-v1"), after=60), **(KWARGS | dict(learning_starts=50)))
+def test_learn_stops_on_nan_rewards_from_the_environment(make_crar):
+    model = make_crar(env=NanRewardAfter(gym.make("CartPole-v1"), after=60), **(KWARGS | dict(learning_starts=50)))
     with pytest.raises(NonFiniteLossError, match="gradient step"):
         model.learn(300)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())

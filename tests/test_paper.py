@@ -11,7 +11,7 @@ import yaml
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_crar import CRAR
-from sb3_crar.crar import DEFAULT_LOSS_WEIGHTS
+from sb3_crar.losses import DEFAULT_LOSS_WEIGHTS
 from sb3_crar.paper import CATCHER, EXPERIMENTS, KEY_MAZE, RMSPROP_EPS, RMSPROP_RHO, SIMPLE_MAZE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,8 +75,8 @@ def test_the_zoo_config_is_the_papers_setting():
     assert differences() == []
 
 
-def test_crar_defaults_are_the_reference_codes_optimizer():
-    model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, seed=0)
+def test_crar_defaults_are_the_reference_codes_optimizer(make_crar):
+    model = make_crar(buffer_size=10, seed=0)
     optimizer = model.policy.optimizer
     assert isinstance(optimizer, th.optim.RMSprop)
     assert optimizer.defaults["alpha"] == RMSPROP_RHO and optimizer.defaults["eps"] == RMSPROP_EPS

@@ -97,11 +97,9 @@ def test_resolve_branching_defaults():
     assert resolve_branching(None, 2, 1) == [1, 1]
 
 
-def test_policy_predict_uses_the_planner():
+def test_policy_predict_uses_the_planner(make_crar):
     env = gym.make("CartPole-v1")
-    from sb3_crar import CRAR
-
-    model = CRAR("MlpPolicy", env, planning_depth=2, seed=0)
+    model = make_crar(env=env, planning_depth=2, seed=0)
     obs = np.stack([env.observation_space.sample() for _ in range(4)])
     with th.no_grad():
         x = model.policy.encode(th.as_tensor(obs))

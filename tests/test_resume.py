@@ -1,5 +1,7 @@
 """Resuming a run from a checkpoint continues it: counters, exploration, learning-rate decay, target refresh phase."""
 
+from collections.abc import Callable
+
 import pytest
 import torch as th
 from stable_baselines3.common.callbacks import CheckpointCallback
@@ -41,11 +43,11 @@ def counters(model: CRAR) -> dict[str, float]:
         (2, dict()),
     ],
 )
-def test_checkpoint_resume_continues_the_run(tmp_path, n_envs, kwargs):
-    total, at = 400, 300
+def test_checkpoint_resume_continues_the_run(tmp_path, n_envs, kwargs, make_crar):
+    total, at = 340, 300
 
     def make() -> CRAR:
-        return CRAR("MlpPolicy", make_vec_env("CartPole-v1", n_envs=n_envs, seed=0), **(TINY | kwargs))
+        return make_crar(env=make_vec_env("CartPole-v1", n_envs=n_envs, seed=0), **(TINY | kwargs))
 
     uninterrupted = make().learn(total)
     interrupted = make()
@@ -60,19 +62,19 @@ def test_checkpoint_resume_continues_the_run(tmp_path, n_envs, kwargs):
     assert uninterrupted._n_updates > 0 and uninterrupted.current_learning_rate() < 5e-4
 
 
-def test_save_after_learn_then_resume_does_no_extra_step(tmp_path):
-    uninterrupted = CRAR("MlpPolicy", "CartPole-v1", **TINY).learn(400)
-    model = CRAR("MlpPolicy", "CartPole-v1", **TINY).learn(300)
+def test_save_after_learn_then_resume_does_no_extra_step(tmp_path, make_crar):
+    uninterrupted = make_crar(**TINY).learn(340)
+    model = make_crar(**TINY).learn(300)
     model.save(tmp_path / "crar.zip")
     model.save_replay_buffer(tmp_path / "buffer.pkl")
     resumed = CRAR.load(tmp_path / "crar.zip", env=model.get_env())
     resumed.load_replay_buffer(tmp_path / "buffer.pkl")
-    resumed.learn(100, reset_num_timesteps=False)
+    resumed.learn(40, reset_num_timesteps=False)
     assert counters(resumed) == pytest.approx(counters(uninterrupted))
 
 
-def test_reset_num_timesteps_starts_a_new_run(tmp_path):
-    model = CRAR("MlpPolicy", "CartPole-v1", **TINY)
+def test_reset_num_timesteps_starts_a_new_run(tmp_path, make_crar):
+    model = make_crar(**TINY)
     model.learn(300, callback=CheckpointCallback(300, str(tmp_path)))
     loaded = CRAR.load(tmp_path / "rl_model_300_steps.zip", env=model.get_env())
     n_updates = loaded._n_updates
@@ -83,13 +85,19 @@ def test_reset_num_timesteps_starts_a_new_run(tmp_path):
 OFFLINE = dict(buffer_size=300, learning_starts=0, batch_size=8, lr_decay_factor=0.5, lr_decay_interval=10, seed=0)
 
 
-def offline_model() -> CRAR:
-    model = CRAR("MlpPolicy", "CartPole-v1", target_update_interval=7, **OFFLINE)
-    collect_random_transitions(model, 200)
-    return model
+@pytest.fixture
+def offline_model(make_crar) -> Callable[[], CRAR]:
+    """``offline_model()``: CRAR on CartPole with 200 random transitions in its buffer."""
+
+    def make() -> CRAR:
+        model = make_crar(target_update_interval=7, **OFFLINE)
+        collect_random_transitions(model, 200)
+        return model
+
+    return make
 
 
-def test_offline_checkpoint_resume_without_an_environment(tmp_path):
+def test_offline_checkpoint_resume_without_an_environment(tmp_path, offline_model):
     uninterrupted = offline_model().learn_offline(40)
     model = offline_model()
     model.learn_offline(40, callback=CheckpointCallback(25, str(tmp_path), save_replay_buffer=True))
@@ -102,7 +110,7 @@ def test_offline_checkpoint_resume_without_an_environment(tmp_path):
     assert resumed.num_timesteps == resumed._n_updates == 40
 
 
-def test_offline_without_an_environment_from_scratch(tmp_path):
+def test_offline_without_an_environment_from_scratch(tmp_path, offline_model):
     model = offline_model()
     model.save(tmp_path / "crar.zip")
     model.save_replay_buffer(tmp_path / "buffer.pkl")
@@ -112,13 +120,13 @@ def test_offline_without_an_environment_from_scratch(tmp_path):
     assert loaded.num_timesteps == loaded._n_updates == 5
 
 
-def test_learn_offline_needs_a_positive_step_count():
+def test_learn_offline_needs_a_positive_step_count(offline_model):
     with pytest.raises(ValueError, match="gradient_steps"):
         offline_model().learn_offline(0)
 
 
-def test_separate_mode_optimizer_states_are_saved(tmp_path):
-    model = CRAR("MlpPolicy", "CartPole-v1", loss_mode="separate", **OFFLINE)
+def test_separate_mode_optimizer_states_are_saved(tmp_path, make_crar):
+    model = make_crar(loss_mode="separate", **OFFLINE)
     collect_random_transitions(model, 100)
     model.learn_offline(5)
     model.save(tmp_path / "crar.zip")

@@ -1,6 +1,7 @@
-"""Transfer to negative images: the wrapper, the replay-buffer negation, the encoder fit and the example script."""
-
-import json
+"""
+Transfer to negative images: the wrapper, the replay-buffer negation and the encoder fit (the experiment,
+:mod:`examples.transfer`, runs in ``tests/test_examples.py``).
+"""
 
 import gymnasium as gym
 import numpy as np
@@ -158,55 +159,3 @@ def test_fit_encoder_on_a_structured_abstract_state():
     targets = np.zeros((12, 3, 8, 8), dtype=np.float32)
     result = fit_encoder(model.policy, observations, targets, n_train=8, epochs=3, seed=0)
     assert result["train_mse_after"] < result["train_mse_before"]
-
-
-def test_transfer_example_smoke(tmp_path, run_example):
-    args = ["--env", "CRAR/Catcher-v0", "--transitions", "300", "--gradient-steps", "20", "--after-steps", "10"]
-    args += ["--eval-freq", "10", "--eval-episodes", "2", "--fit-epochs", "3", "--threads", "1", "--output-dir", str(tmp_path)]
-    run_example("transfer.py", *args, timeout=120)
-    run_file = tmp_path / "runs" / "transfer_seed0.json"
-    results = json.loads(run_file.read_text())
-    keys = {
-        "experiment",
-        "command",
-        "argv",
-        "env",
-        "seed",
-        "transitions",
-        "gradient_steps",
-        "after_steps",
-        "commit",
-        "machine",
-    }
-    assert keys | {"fit", "phase1", "arms", "summary"} <= set(results)
-    assert results["env"] == "CRAR/Catcher-v0" and results["experiment"] == "transfer" and results["seed"] == 0
-    assert {"train_mse_before", "train_mse_after", "val_mse_before", "val_mse_after"} <= set(results["fit"])
-    assert [row["gradient_steps"] for row in results["phase1"]] == [0, 10, 20]
-    for arm in ("without", "with"):
-        rows = results["arms"][arm]
-        assert [row["gradient_steps"] for row in rows] == [20, 30]
-        assert all(0.0 <= row["score"] <= 1.0 for row in rows)
-        assert results["summary"][f"{arm}_after_switch"] == rows[0]["score"]
-        assert results["summary"][f"{arm}_end"] == rows[-1]["score"]
-        assert results["summary"][f"{arm}_mean"] == pytest.approx(np.mean([row["score"] for row in rows]))
-    assert results["summary"]["before_switch"] == results["phase1"][-1]["score"]
-    assert (tmp_path / "scores_seed0.png").stat().st_size > 0
-
-    # the aggregation over seeds reads the run files: a second seed, its scores set by hand
-    second = dict(results, seed=1)
-    second["arms"] = {
-        arm: [dict(row, score=value) for row in results["arms"][arm]] for arm, value in (("without", 0.2), ("with", 0.9))
-    }
-    second["summary"] = dict(results["summary"], with_after_switch=0.9, with_end=0.9, with_mean=0.9)
-    second["summary"].update(without_after_switch=0.2, without_end=0.2, without_mean=0.2)
-    (tmp_path / "runs" / "transfer_seed1.json").write_text(json.dumps(second))
-    completed = run_example("transfer.py", "--aggregate", str(tmp_path), timeout=120)
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["seeds"] == [0, 1] and summary["env"] == "CRAR/Catcher-v0"
-    with_end = summary["arms"]["with"]["end"]
-    assert with_end["values"] == [results["summary"]["with_end"], 0.9]
-    assert with_end["mean"] == pytest.approx(np.mean(with_end["values"]))
-    assert with_end["mean_ci"][0] <= with_end["mean"] <= with_end["mean_ci"][1]
-    assert {row["measure"] for row in summary["comparisons"]} == {"after_switch", "end", "mean"}
-    assert summary["curves"]["with"]["gradient_steps"] == [20, 30] and len(summary["curves"]["with"]["ci"]) == 2
-    assert "| with |" in completed.stdout and (tmp_path / "scores.png").stat().st_size > 0

@@ -9,6 +9,7 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_crar import CRAR
+from sb3_crar.planning import PlanningSettings
 
 
 class ContinuousEnv(gym.Env):
@@ -53,14 +54,14 @@ def test_dict_observations_are_refused_with_a_way_out():
         CRAR(MlpPolicy, DictEnv())  # a policy class skips SB3's check
 
 
-def test_tanh_activation_is_accepted():
-    model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(activation_fn=th.nn.Tanh))
+def test_tanh_activation_is_accepted(make_crar):
+    model = make_crar(buffer_size=10, policy_kwargs=dict(activation_fn=th.nn.Tanh))
     assert "activation_fn" not in model.policy_kwargs
 
 
-def test_branching_list_entries_must_be_integers():
+def test_branching_list_entries_must_be_integers(make_crar):
     with pytest.raises(TypeError, match="planning_branching: a list must hold integers"):
-        CRAR("MlpPolicy", "CartPole-v1", planning_depth=2, planning_branching=[2, 1.9])
+        make_crar(planning_depth=2, planning_branching=[2, 1.9])
 
 
 def test_structured_abstract_state_too_small_for_its_heads():
@@ -75,10 +76,10 @@ def test_structured_abstract_state_too_small_for_its_heads():
     CRAR("CnnPolicy", SmallImages(), buffer_size=10)  # a vector abstract state fits
 
 
-def test_settings_given_to_load_are_checked(tmp_path):
+def test_settings_given_to_load_are_checked(tmp_path, make_crar):
     """``CRAR.load(path, **kwargs)`` sets attributes: they are checked as the constructor's are."""
     path = tmp_path / "model.zip"
-    CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, loss_weights={"mf": 0.5}).save(path)
+    make_crar(buffer_size=10, loss_weights={"mf": 0.5}).save(path)
     for kwargs, name in (
         (dict(batch_size=0), "batch_size"),
         (dict(gamma=3.0), "gamma"),
@@ -90,36 +91,36 @@ def test_settings_given_to_load_are_checked(tmp_path):
     CRAR.load(path, custom_objects={"learning_rate": 0.0})  # how rl_zoo3's enjoy loads a model: accepted
     loaded = CRAR.load(path, loss_weights={"reward": 0.25})  # updates the saved weights, as the constructor does
     assert loaded.loss_weights["mf"] == 0.5 and loaded.loss_weights["reward"] == 0.25
-    assert set(loaded.loss_weights) == set(CRAR("MlpPolicy", "CartPole-v1", buffer_size=10).loss_weights)
+    assert set(loaded.loss_weights) == set(make_crar(buffer_size=10).loss_weights)
 
 
-def test_branching_larger_than_the_action_count():
+def test_branching_larger_than_the_action_count(make_crar):
     with pytest.raises(ValueError, match=r"planning_branching.*\[1, n_actions=2\]"):
-        CRAR("MlpPolicy", "CartPole-v1", planning_depth=2, planning_branching=3)
+        make_crar(planning_depth=2, planning_branching=3)
     with pytest.raises(ValueError, match="planning_branching"):
-        CRAR("MlpPolicy", "CartPole-v1", planning_depth=2, planning_branching=[2, 5])
+        make_crar(planning_depth=2, planning_branching=[2, 5])
 
 
-def test_branching_list_too_short():
+def test_branching_list_too_short(make_crar):
     with pytest.raises(ValueError, match="planning_branching.*one entry per tree level"):
-        CRAR("MlpPolicy", "CartPole-v1", planning_depth=3, planning_branching=[2, 2])
+        make_crar(planning_depth=3, planning_branching=[2, 2])
 
 
-def test_negative_depth():
+def test_negative_depth(make_crar):
     with pytest.raises(ValueError, match="planning_depth.*>= 0"):
-        CRAR("MlpPolicy", "CartPole-v1", planning_depth=-1)
+        make_crar(planning_depth=-1)
 
 
-def test_latent_dimension_zero():
+def test_latent_dimension_zero(make_crar):
     with pytest.raises(ValueError, match="latent_dim"):
-        CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(latent_dim=0))
+        make_crar(policy_kwargs=dict(latent_dim=0))
     with pytest.raises(ValueError, match="latent_channels"):
-        CRAR("CnnPolicy", "CRAR/Catcher-v0", policy_kwargs=dict(latent_channels=0))
+        make_crar("CnnPolicy", "CRAR/Catcher-v0", policy_kwargs=dict(latent_channels=0))
 
 
-def test_structured_latent_needs_cnn():
+def test_structured_latent_needs_cnn(make_crar):
     with pytest.raises(ValueError, match="latent_channels.*CnnPolicy"):
-        CRAR("MlpPolicy", "CartPole-v1", policy_kwargs=dict(latent_channels=3))
+        make_crar(policy_kwargs=dict(latent_channels=3))
 
 
 def test_cnn_policy_on_vector_observations():
@@ -127,21 +128,21 @@ def test_cnn_policy_on_vector_observations():
         CRAR("CnnPolicy", "CartPole-v1")
 
 
-def test_bad_loss_settings():
+def test_bad_loss_settings(make_crar):
     with pytest.raises(ValueError, match="loss_weights.*unknown"):
-        CRAR("MlpPolicy", "CartPole-v1", loss_weights={"bogus": 1.0})
+        make_crar(loss_weights={"bogus": 1.0})
     with pytest.raises(ValueError, match="loss_weights.*>= 0"):
-        CRAR("MlpPolicy", "CartPole-v1", loss_weights={"mf": -1.0})
+        make_crar(loss_weights={"mf": -1.0})
     with pytest.raises(ValueError, match="loss_mode"):
-        CRAR("MlpPolicy", "CartPole-v1", loss_mode="fused")
+        make_crar(loss_mode="fused")
     with pytest.raises(ValueError, match="interpretability_directions"):
-        CRAR("MlpPolicy", "CartPole-v1", interpretability_directions={5: [1.0]})
+        make_crar(interpretability_directions={5: [1.0]})
     with pytest.raises(ValueError, match="interpretability_directions"):
-        CRAR("MlpPolicy", "CartPole-v1", interpretability_directions={0: [1.0] * 4})  # latent_dim is 3
+        make_crar(interpretability_directions={0: [1.0] * 4})  # latent_dim is 3
 
 
-def test_planning_settings_are_checked_when_changed():
-    model = CRAR("MlpPolicy", "CartPole-v1")
+def test_planning_settings_are_checked_when_changed(make_crar):
+    model = make_crar()
     with pytest.raises(ValueError, match="planning_depth"):
         model.planning_depth = -2
     with pytest.raises(ValueError, match="planning_branching"):
@@ -150,8 +151,8 @@ def test_planning_settings_are_checked_when_changed():
     assert model.policy.planning_depth == 4
 
 
-def test_wrong_observation_shape_at_predict():
-    model = CRAR("MlpPolicy", "CartPole-v1")
+def test_wrong_observation_shape_at_predict(make_crar):
+    model = make_crar()
     with pytest.raises(ValueError):
         model.predict(np.zeros(5, np.float32))
 
@@ -212,9 +213,9 @@ REFUSED = [
 
 
 @pytest.mark.parametrize("name, kwargs", REFUSED, ids=[f"{name}={list(kw.values())[0]}" for name, kw in REFUSED])
-def test_refused_setting_names_the_parameter(name, kwargs):
+def test_refused_setting_names_the_parameter(name, kwargs, make_crar):
     with pytest.raises(ValueError, match=name):
-        CRAR("MlpPolicy", "CartPole-v1", **kwargs)
+        make_crar(**kwargs)
 
 
 def test_latent_channels_zero_is_refused_at_construction():
@@ -222,17 +223,17 @@ def test_latent_channels_zero_is_refused_at_construction():
         CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, policy_kwargs=dict(latent_channels=0))
 
 
-def test_error_messages_give_the_accepted_range():
+def test_error_messages_give_the_accepted_range(make_crar):
     with pytest.raises(ValueError, match=r"gamma: must be in \[0.0, 1.0\], got 2.0"):
-        CRAR("MlpPolicy", "CartPole-v1", gamma=2.0)
+        make_crar(gamma=2.0)
     with pytest.raises(ValueError, match=r"tau: must be in \(0.0, 1.0\]"):
-        CRAR("MlpPolicy", "CartPole-v1", tau=0.0)
+        make_crar(tau=0.0)
     with pytest.raises(ValueError, match="batch_size: must be an integer >= 1, got 0"):
-        CRAR("MlpPolicy", "CartPole-v1", batch_size=0)
+        make_crar(batch_size=0)
     with pytest.raises(ValueError, match=r"gradient_steps: must be an integer >= 0 .*, or -1"):
-        CRAR("MlpPolicy", "CartPole-v1", gradient_steps=-2)
+        make_crar(gradient_steps=-2)
     with pytest.raises(ValueError, match=r"train_freq: .*'step' or 'episode'"):
-        CRAR("MlpPolicy", "CartPole-v1", train_freq=(4, "epoch"))
+        make_crar(train_freq=(4, "epoch"))
 
 
 def test_episode_train_freq_needs_one_env():
@@ -257,14 +258,14 @@ def test_episode_train_freq_needs_one_env():
         dict(learning_rate=np.float32(1e-3), batch_size=np.int64(4)),
     ],
 )
-def test_edge_values_are_accepted(kwargs):
-    CRAR("MlpPolicy", "CartPole-v1", **kwargs)
+def test_edge_values_are_accepted(kwargs, make_crar):
+    make_crar(**kwargs)
 
 
-def test_batch_size_zero_fails_before_training():
+def test_batch_size_zero_fails_before_training(make_crar):
     """The issue's report: ``batch_size=0`` used to fail deep inside train() with 'not enough values to unpack'."""
     with pytest.raises(ValueError, match="batch_size"):
-        CRAR("MlpPolicy", "CartPole-v1", batch_size=0, learning_starts=10).learn(20)
+        make_crar(batch_size=0, learning_starts=10).learn(20)
 
 
 # -- the planning tree's size is checked before it is expanded ------------------------------------------------------
@@ -284,7 +285,7 @@ def test_planning_depth_60_is_refused_instantly_by_the_setter():
         assert time.perf_counter() - start < 0.1
     # a refused setting changes nothing
     assert model.planning_depth == model.policy.planning_depth == 3
-    assert model.policy_kwargs["planning_depth"] == 3
+    assert model.planning == PlanningSettings(depth=3)
     with pytest.raises(ValueError, match="planning_depth"):
         model.policy.planning_depth = 60
     assert model.policy.planning_depth == 3
@@ -299,10 +300,10 @@ def test_planning_branching_setter_checks_the_tree_size():
     assert model.policy.planning_branching == 3
 
 
-def test_max_planning_nodes_raises_and_lowers_the_limit(tmp_path):
+def test_max_planning_nodes_raises_and_lowers_the_limit(tmp_path, make_crar):
     with pytest.raises(ValueError, match="max_planning_nodes=100"):
-        CRAR("MlpPolicy", "CartPole-v1", planning_depth=6, max_planning_nodes=100)  # 127 nodes
-    model = CRAR("MlpPolicy", "CartPole-v1", planning_depth=6, max_planning_nodes=127, buffer_size=10)
+        make_crar(planning_depth=6, max_planning_nodes=100)  # 127 nodes
+    model = make_crar(planning_depth=6, max_planning_nodes=127, buffer_size=10)
     assert model.policy.max_planning_nodes == 127
     with pytest.raises(ValueError, match="max_planning_nodes=126"):
         model.max_planning_nodes = 126
@@ -322,12 +323,14 @@ def test_max_planning_nodes_raises_and_lowers_the_limit(tmp_path):
 def test_max_planning_nodes_is_a_crar_argument_not_a_second_policy_kwarg():
     model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, max_planning_nodes=50)
     assert model.max_planning_nodes == model.policy.max_planning_nodes == 50
-    with pytest.raises(ValueError, match="max_planning_nodes: given twice"):
+    with pytest.raises(
+        ValueError, match=r"policy_kwargs\['max_planning_nodes'\]: the planning settings are arguments of CRAR"
+    ):
         CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(max_planning_nodes=50))
 
 
-def test_predict_checks_the_tree_before_expanding_it():
-    model = CRAR("MlpPolicy", "CartPole-v1", buffer_size=10, planning_depth=4)
-    model.policy._max_planning_nodes = 10  # bypasses the setters: predict() still refuses
+def test_predict_checks_the_tree_before_expanding_it(make_crar):
+    model = make_crar(buffer_size=10, planning_depth=4)
+    object.__setattr__(model.policy.planning, "max_nodes", 10)  # bypasses every check: predict() still refuses
     with pytest.raises(ValueError, match=r"planning_depth=4.*31 nodes.*max_planning_nodes=10"):
         model.predict(np.zeros(4, np.float32), deterministic=True)

@@ -1,7 +1,14 @@
-"""CRAR through the real rl-baselines3-zoo: train, load, enjoy and a 2-trial Optuna study, via ``python -m sb3_crar.zoo``."""
+"""
+CRAR through the real rl-baselines3-zoo, via ``python -m sb3_crar.zoo``: train, load, enjoy, a 2-trial Optuna study;
+as an installed package uses it: the default hyperparameters are package data (no ``-conf`` needed), and two
+``optimize`` workers share one Optuna study through a journal file (``--storage study.log``).
+"""
 
+import shutil
 import subprocess
 import sys
+import zipfile
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -12,18 +19,24 @@ optuna = pytest.importorskip("optuna")
 
 from sb3_crar import CRAR, zoo  # noqa: E402
 
-CONFIG = Path(__file__).resolve().parent.parent / "sb3_crar" / "crar.yml"
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "zoo_configs" / "crar.yml"
 # A few hundred steps, a tiny memory, one torch thread: each run takes seconds.
 TINY = ["-n", "100", "-params", "buffer_size:500", "learning_starts:50", "--num-threads", "1", "--seed", "0"]
 
 
+def zoo_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "sb3_crar.zoo", *args]
+
+
 def run_zoo(*args: str, cwd: Path) -> str:
     """Run ``python -m sb3_crar.zoo ARGS`` in ``cwd``; fail with its output if it fails."""
-    proc = subprocess.run([sys.executable, "-m", "sb3_crar.zoo", *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(zoo_command(*args), cwd=cwd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc.stdout
 
 
+# -- the launcher's arguments and the Optuna sampler ----------------------------------------------------------------
 def test_zoo_argv_defaults():
     flags = zoo.zoo_argv("train", ["--env", "CRAR/Catcher-v0"])
     assert flags[:2] == ["--algo", "crar"]
@@ -53,8 +66,8 @@ def test_register():
 def test_sampler_keeps_the_configuration(structured):
     policy_kwargs = {"latent_channels": 3} if structured else {"latent_dim": 3, "net_arch": {"q": [8]}}
     study = optuna.create_study(direction="maximize")
-    # what the zoo records before the first trial
-    study.set_user_attr("policy_kwargs", str({**policy_kwargs, "planning_depth": 1}))
+    # what the zoo records before the first trial: the configuration's hyperparameters, as strings
+    study.set_user_attr("policy_kwargs", str(policy_kwargs))
     study.set_user_attr("loss_weights", str({"ball": 0.5}))
     sampled = []
     study.optimize(lambda trial: sampled.append(zoo.sample_crar_params(trial, 0, 1, {})) or 0.0, n_trials=1)
@@ -71,6 +84,59 @@ def test_sampler_keeps_the_configuration(structured):
     assert zoo.convert_crar_params(study.trials[0].params, policy_kwargs, {"ball": 0.5}) == params
 
 
+def test_the_default_hyperparameters_are_package_data():
+    resource = resources.files("sb3_crar.zoo_configs") / "crar.yml"
+    assert resource.is_file() and Path(str(resource)) == CONFIG  # the installed resource is the repository's file
+    assert zoo.default_config() == Path(str(resource))
+    flags = zoo.zoo_argv("train", ["--env", "CRAR/Catcher-v0"])
+    assert flags[flags.index("-conf") + 1] == str(resource)
+    # shipped in the wheel: the top-level folder mapped as a package of sb3_crar, its YAML as package data
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert '"sb3_crar.zoo_configs" = "zoo_configs"' in pyproject.split("[tool.setuptools.package-dir]", 1)[1]
+    package_data = pyproject.split("[tool.setuptools.package-data]", 1)[1].split("\n[", 1)[0]
+    assert '"sb3_crar.zoo_configs" = ["*.yml"]' in package_data
+    # one file, no second copy (outside the virtual environment and the benchmark's copies of older commits)
+    copies = [path for path in ROOT.glob("**/crar.yml") if not {".venv", ".baseline"} & set(path.relative_to(ROOT).parts)]
+    assert copies == [CONFIG]
+
+
+def test_the_wheel_ships_the_hyperparameters(tmp_path):
+    source = tmp_path / "source"  # a copy of what the wheel is built from: the build writes beside its sources
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md", "sb3_crar", "envs", "zoo_configs"):
+        copy = shutil.copytree if (ROOT / name).is_dir() else shutil.copy
+        copy(ROOT / name, source / name)  # type: ignore[operator]
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path), str(source)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("sb3_crar-*.whl")
+    with zipfile.ZipFile(wheel) as archive:
+        names = archive.namelist()
+        assert archive.read("sb3_crar/zoo_configs/crar.yml") == CONFIG.read_bytes()
+    assert "sb3_crar/crar.yml" not in names
+
+
+def test_a_missing_package_file_names_the_fix(monkeypatch):
+    monkeypatch.setattr(zoo, "CONFIG_NAME", "missing.yml")
+    assert zoo.default_config() is None
+    with pytest.raises(FileNotFoundError, match="missing.yml not found in the installed sb3_crar package: pass -conf FILE"):
+        zoo.zoo_argv("train", [])
+
+
+def test_sampler_keeps_a_fixed_features_dim(make_crar):
+    study = optuna.create_study(direction="maximize")
+    study.set_user_attr("policy_kwargs", str({"features_extractor_kwargs": {"features_dim": 8}, "net_arch": [8]}))
+    sampled = []
+    study.optimize(lambda trial: sampled.append(zoo.sample_crar_params(trial, 0, 1, {})) or 0.0, n_trials=1)
+    policy_kwargs = sampled[0]["policy_kwargs"]
+    assert "latent_dim" not in policy_kwargs and "latent_dim" not in study.trials[0].params
+    assert make_crar(policy_kwargs=policy_kwargs).policy.latent_shape == (8,)
+
+
+# -- zoo runs in a subprocess (test_train_without_conf in the default run, the longer ones with -m slow) ------------
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["CRAR/Catcher-v0", "CartPole-v1"])
 def test_train_load_enjoy(tmp_path, env_id):
     run_zoo("train", "--env", env_id, "-conf", str(CONFIG), "-f", str(tmp_path), "--eval-freq", "-1", *TINY, cwd=tmp_path)
@@ -91,6 +157,7 @@ def test_train_load_enjoy(tmp_path, env_id):
     assert f"Loading {model_path}" in out
 
 
+@pytest.mark.slow
 def test_optimize_sqlite(tmp_path):
     pytest.importorskip("pandas")  # the zoo writes its study report with pandas
     storage = f"sqlite:///{tmp_path / 'study.db'}"
@@ -119,3 +186,36 @@ def test_optimize_sqlite(tmp_path):
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
     assert "loss_weight_successive_pairs" in study.trials[0].params
     assert list((tmp_path / "crar").glob("report_CartPole-v1_2-trials-*.csv"))
+
+
+def test_train_without_conf(tmp_path):
+    # in tmp_path, not the repository: nothing found by a relative path
+    run_zoo("train", "--env", "CRAR/Catcher-v0", "-f", str(tmp_path), "--eval-freq", "-1", *TINY, cwd=tmp_path)
+    model = CRAR.load(tmp_path / "crar" / "CRAR-Catcher-v0_1" / "CRAR-Catcher-v0.zip", buffer_size=1)
+    assert model.num_timesteps == 100
+    assert (model.lr_decay_factor, model.gamma, model.policy.latent_dim) == (0.9, 0.9, 3)  # the package file's entry
+
+
+@pytest.mark.slow
+def test_two_workers_share_one_journal_file_study(tmp_path):
+    pytest.importorskip("pandas")  # the zoo writes its study report with pandas
+    storage = tmp_path / "study.log"
+    worker = zoo_command(
+        "optimize",
+        *("--env", "CartPole-v1", "-f", str(tmp_path), *TINY),
+        *("--storage", str(storage), "--study-name", "s", "--n-trials", "1", "--n-jobs", "1"),
+        *("--eval-episodes", "2", "--no-optim-plots"),
+    )
+    workers = [
+        subprocess.Popen(worker, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for _ in range(2)
+    ]
+    outputs = [proc.communicate(timeout=300)[0] for proc in workers]
+    for proc, output in zip(workers, outputs, strict=True):
+        assert proc.returncode == 0, output[-3000:]
+    study = optuna.load_study(
+        study_name="s", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage)))
+    )
+    # one trial from each worker, both complete, in the one study
+    assert len(study.trials) == 2 and sorted(t.number for t in study.trials) == [0, 1]
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+    assert all("loss_weight_successive_pairs" in t.params for t in study.trials)

@@ -1,5 +1,6 @@
 """
-Statistics over seeds of an experiment's per-seed result files (``<folder>/runs/<kind>_seed<k>.json``), with rliable.
+The key maze's statistics over seeds (:mod:`examples.key_maze`'s per-seed result files,
+``<folder>/runs/<kind>_seed<k>.json``), with rliable (:mod:`examples.stats`).
 
 Every run file holds ``history`` (the paper's protocol: one row per epoch, a score per policy), ``final`` (the
 low-variance protocol: one number per policy) and ``diagnostics.held_out_mazes`` (good-action rates). The policies
@@ -17,7 +18,7 @@ Pairwise comparisons (the paper's claim "D > 0 beats D = 0, DDQN and the pure mo
 ``<kind>_D<d>`` with ``d > 0`` (a planner of a run kind) against every other policy that is not such a planner
 (``crar_D0``, ``ddqn``, ``model_based_D3``): the probability of improvement (``metrics.probability_of_improvement``,
 its CI from rliable's independent-samples bootstrap of an exact vectorized equivalent,
-:func:`fast_probability_of_improvement`) and whether the 95 % IQM intervals separate (not with a single seed).
+:func:`examples.stats.fast_probability_of_improvement`) and whether the 95 % IQM intervals separate (not with a single seed).
 
 The figure ``scores.png``: left, the paper-protocol curve (10-epoch running mean) per policy: the IQM over seeds at
 each epoch with its 95 % band, from rliable's stratified bootstrap applied per epoch (the epochs are strata: the
@@ -31,70 +32,25 @@ or runs are present, and reruns give the same numbers.
 Writes ``summary.json`` (every number, the seeds per policy, the runs' commits, argv and settings), ``summary.md``
 and ``scores.png`` in the folder (or ``--output-dir``), and prints the Markdown:
 
-    python examples/aggregate.py results/key_maze
+    python -m examples.key_maze_summary results/key_maze
 """
 
 import argparse
 import json
 import math
 import re
-import sys
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.stats
+
+from examples.records import load_runs
+from examples.stats import interval_estimates, interval_text, iqm_band, probability_of_improvement
 
 MEASURES = ("paper_score", "final_score", "good_action_rate")
 MEASURE_TITLES = {"paper_score": "paper score", "final_score": "final score", "good_action_rate": "good-action rate"}
-RUN_FILE = re.compile(r"(?P<kind>.+)_seed(?P<seed>\d+)\.json")
 PLANNER = re.compile(r"(?P<kind>.+)_D(?P<depth>\d+)")
-
-
-def load_runs(folder: str | Path) -> list[dict[str, Any]]:
-    """
-    Read every run file ``<kind>_seed<k>.json`` of an experiment, sorted by kind then seed.
-
-    A file that is not valid JSON (a run being written) is skipped with a warning on stderr.
-
-    :param folder: the experiment's folder (holding ``runs/``) or the ``runs/`` folder itself
-    :return: the runs' dictionaries, each with ``kind`` and ``seed`` (taken from the file name when missing) and
-        ``file`` (the file name) added
-    """
-    folder = Path(folder)
-    runs_dir = folder / "runs" if (folder / "runs").is_dir() else folder
-    runs = []
-    for path in sorted(runs_dir.glob("*_seed*.json")):
-        match = RUN_FILE.fullmatch(path.name)
-        if match is None:
-            continue
-        try:
-            run = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            print(f"warning: skipping {path}: {error}", file=sys.stderr)
-            continue
-        run.setdefault("kind", match["kind"])
-        run.setdefault("seed", int(match["seed"]))
-        run["file"] = path.name
-        runs.append(run)
-    return sorted(runs, key=lambda run: (str(run["kind"]), int(run["seed"])))
-
-
-def experiment_runs(folder: str | Path, experiment: str) -> list[dict[str, Any]]:
-    """
-    The run files of one experiment in a folder (:func:`load_runs`, keeping those whose ``experiment`` matches).
-
-    :param folder: the experiment's folder (holding ``runs/``) or the ``runs/`` folder itself
-    :param experiment: the ``experiment`` field of the run files to keep
-    :return: the runs, sorted by kind then seed
-    :raises SystemExit: when there is none
-    """
-    runs = [run for run in load_runs(folder) if run.get("experiment") == experiment]
-    if not runs:
-        raise SystemExit(f"no {experiment} run files in {folder}")
-    return runs
 
 
 def policy_kinds(runs: list[dict[str, Any]]) -> dict[str, str]:
@@ -128,18 +84,6 @@ def good_action_key(policy: str, kind: str) -> str:
     if policy.startswith(kind + "_"):
         return "good_action_rate_" + policy[len(kind) + 1 :]
     return "good_action_rate_" + policy
-
-
-def measured_by_all(measures: list[str], runs: list[dict[str, Any]]) -> list[str]:
-    """
-    The measures every run has, in the order given: a measure added to a script after some of its runs were made is
-    reported only once every run has it (the older runs still aggregate on the others).
-
-    :param measures: measure names
-    :param runs: one mapping of measure -> value per run
-    :return: the measures of ``measures`` present in every run
-    """
-    return [m for m in measures if all(m in run for run in runs)]
 
 
 def _finite(value: Any) -> bool:
@@ -200,110 +144,6 @@ def per_seed_values(
     return values
 
 
-@contextmanager
-def _seeded(seed: int) -> Iterator[None]:
-    """Seed NumPy's global generator (which rliable's bootstrap draws from) and restore its state afterwards."""
-    state = np.random.get_state()
-    np.random.seed(seed)
-    try:
-        yield
-    finally:
-        np.random.set_state(state)
-
-
-def _mean_and_iqm(scores: np.ndarray) -> np.ndarray:
-    """
-    rliable's ``aggregate_mean`` and ``aggregate_iqm`` of ``(runs, tasks)`` scores, computed as they compute them
-    (the IQM: ``scipy.stats.trim_mean(scores, 0.25, axis=None)``'s partition and mean, the same numbers) without
-    SciPy's per-call argument handling, which made the bootstrap's 2000 calls per interval most of an aggregation's
-    time (``tests/test_aggregate.py`` checks the values against rliable's).
-
-    :param scores: a bootstrap sample, ``(runs, tasks)``
-    :return: ``[mean, IQM]``
-    """
-    flat = np.asarray(scores, dtype=float).ravel()
-    cut = int(0.25 * flat.size)
-    middle = np.partition(flat, (cut, flat.size - cut - 1))[cut : flat.size - cut]
-    return np.array([np.mean(np.mean(scores, axis=0)), np.mean(middle)])
-
-
-def interval_estimates(values: list[float], reps: int = 2000, seed: int = 0) -> dict[str, Any]:
-    """
-    Mean and IQM over seeds with their 95 % stratified-bootstrap confidence intervals (rliable, percentile method).
-
-    :param values: one value per seed (at least one)
-    :param reps: bootstrap replications
-    :param seed: seed of the bootstrap
-    :return: ``n``, ``values``, ``mean``, ``mean_ci``, ``iqm``, ``iqm_ci`` (CIs as ``[low, high]``)
-    """
-    from rliable import library as rly
-
-    scores = np.asarray(values, dtype=float).reshape(-1, 1)  # (runs, tasks = 1)
-    with _seeded(seed):
-        points, intervals = rly.get_interval_estimates({"x": scores}, _mean_and_iqm, reps=reps)
-    point, interval = points["x"], intervals["x"]
-    return {
-        "n": len(values),
-        "values": [float(v) for v in values],
-        "mean": float(point[0]),
-        "mean_ci": [float(interval[0, 0]), float(interval[1, 0])],
-        "iqm": float(point[1]),
-        "iqm_ci": [float(interval[0, 1]), float(interval[1, 1])],
-    }
-
-
-def mean_band(curves: np.ndarray, reps: int = 2000, seed: int = 0) -> dict[str, list]:
-    """
-    The mean over seeds of a curve at every step, with its 95 % percentile-bootstrap interval: the seeds resampled
-    with replacement ``reps`` times, the same resample for every step (one task, so the stratified bootstrap of
-    rliable is this plain one; vectorized over the steps instead of one rliable call per step).
-
-    :param curves: one curve per seed, ``(seeds, steps)``
-    :param reps: bootstrap replications
-    :param seed: seed of the resampling
-    :return: ``{"mean": [...], "ci": [[low, high], ...]}``, one entry per step
-    """
-    n = curves.shape[0]
-    index = np.random.default_rng(seed).integers(0, n, size=(reps, n))
-    means = curves[index].mean(axis=1)  # (reps, steps)
-    low, high = np.percentile(means, [2.5, 97.5], axis=0)
-    return {"mean": curves.mean(axis=0).tolist(), "ci": np.stack([low, high], axis=1).tolist()}
-
-
-def probability_of_improvement(x: list[float], y: list[float], reps: int = 2000, seed: int = 0) -> tuple[float, list[float]]:
-    """
-    P(X > Y) for a seed of X against a seed of Y, with its 95 % CI (rliable's independent-samples bootstrap).
-
-    :param x: values of policy X, one per seed
-    :param y: values of policy Y, one per seed
-    :param reps: bootstrap replications
-    :param seed: seed of the bootstrap
-    :return: the probability of improvement and ``[low, high]``
-    """
-    from rliable import library as rly
-    from rliable import metrics
-
-    pair = (np.asarray(x, dtype=float).reshape(-1, 1), np.asarray(y, dtype=float).reshape(-1, 1))
-    with _seeded(seed):
-        _, intervals = rly.get_interval_estimates({"x,y": pair}, fast_probability_of_improvement, reps=reps)
-    interval = np.asarray(intervals["x,y"]).reshape(2)
-    return float(metrics.probability_of_improvement(*pair)), [float(interval[0]), float(interval[1])]
-
-
-def fast_probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
-    """
-    ``metrics.probability_of_improvement``, vectorized: the Mann-Whitney U of X over Y divided by ``n_x * n_y``,
-    i.e. P(x > y) + P(x = y) / 2 over all pairs of runs, averaged over tasks (identical X and Y give 0.5, as in
-    rliable). The same numbers as rliable's, about 30 times faster in the bootstrap, which calls it ``reps`` times.
-
-    :param scores_x: (runs of X, tasks)
-    :param scores_y: (runs of Y, tasks)
-    :return: the probability of improvement of X over Y
-    """
-    x, y = scores_x[:, None, :], scores_y[None, :, :]
-    return float(np.mean(np.mean(x > y, axis=(0, 1)) + 0.5 * np.mean(x == y, axis=(0, 1))))
-
-
 def summarize_policies(
     values: dict[str, dict[str, dict[int, float]]], kinds: dict[str, str], reps: int = 2000, seed: int = 0
 ) -> dict[str, dict[str, Any]]:
@@ -351,84 +191,6 @@ def claim_pairs(kinds: dict[str, str]) -> list[tuple[str, str]]:
     candidates = [p for p in kinds if is_planner(p)]
     baselines = [p for p in kinds if not is_planner(p)]
     return [(candidate, baseline) for candidate in candidates for baseline in baselines]
-
-
-def interval_text(estimate: dict[str, Any], key: str = "iqm", digits: int = 2) -> str:
-    """
-    :param estimate: from :func:`interval_estimates`
-    :param key: ``"iqm"`` or ``"mean"``
-    :param digits: decimals
-    :return: ``"value [low, high]"``
-    """
-    low, high = estimate[f"{key}_ci"]
-    return f"{estimate[key]:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
-
-
-def measures_table(rows: dict[str, dict[str, Any]], measures: dict[str, str], label: str, digits: int = 2) -> list[str]:
-    """
-    A Markdown table of interval estimates: one row per entry, a mean and an IQM column (with their 95 % intervals) per
-    measure.
-
-    :param rows: row name -> measure key -> estimate (from :func:`interval_estimates`)
-    :param measures: measure key -> column title, in column order
-    :param label: the title of the first column
-    :param digits: decimals
-    :return: the table's lines
-    """
-    lines = [
-        f"| {label} | " + " | ".join(f"{title}: mean | IQM" for title in measures.values()) + " |",
-        "|---|" + "---|---|" * len(measures),
-    ]
-    for name, entry in rows.items():
-        cells = [f"{interval_text(entry[m], 'mean', digits)} | {interval_text(entry[m], digits=digits)}" for m in measures]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return lines
-
-
-def compare_means(
-    name: str,
-    a: dict[str, Any],
-    baseline: str,
-    b: dict[str, Any],
-    title: str,
-    reps: int = 2000,
-    seed: int = 0,
-    digits: int = 2,
-) -> dict[str, Any]:
-    """
-    One policy against a baseline on one measure, by their mean over seeds: the probability of improvement and whether
-    the 95 % intervals of the means separate (never with a single seed on either side: its interval is a point).
-
-    :param name: the policy
-    :param a: its estimate (:func:`interval_estimates`)
-    :param baseline: the baseline
-    :param b: the baseline's estimate
-    :param title: the measure, in words
-    :param reps: bootstrap replications
-    :param seed: seed of the bootstrap
-    :param digits: decimals in the sentence
-    :return: ``policy``, ``baseline``, ``separate``, ``higher`` (None unless separate), ``probability_of_improvement``
-        and its ``_ci``, and a plain-words ``sentence``
-    """
-    prob, prob_ci = probability_of_improvement(a["values"], b["values"], reps, seed)
-    higher = name if a["mean_ci"][0] > b["mean_ci"][1] else baseline if b["mean_ci"][0] > a["mean_ci"][1] else None
-    if min(a["n"], b["n"]) < 2:
-        higher, verdict = None, "not testable (one seed)"
-    else:
-        verdict = f"mean intervals separate ({higher} higher)" if higher else "mean intervals overlap"
-    return {
-        "policy": name,
-        "baseline": baseline,
-        "separate": higher is not None,
-        "higher": higher,
-        "probability_of_improvement": prob,
-        "probability_of_improvement_ci": prob_ci,
-        "sentence": (
-            f"{name} vs {baseline} ({title}, {a['n']} vs {b['n']} seeds): mean {interval_text(a, 'mean', digits)} vs "
-            f"{interval_text(b, 'mean', digits)}: {verdict}; P({name} > {baseline}) = {prob:.2f} "
-            f"[{prob_ci[0]:.2f}, {prob_ci[1]:.2f}]"
-        ),
-    }
 
 
 def compare(
@@ -486,11 +248,6 @@ def compare(
     return rows
 
 
-def _iqm_per_epoch(scores: np.ndarray) -> np.ndarray:
-    """IQM over runs at each epoch of ``scores`` (runs, 1, epochs): ``metrics.aggregate_iqm`` of each epoch, vectorized."""
-    return np.asarray(scipy.stats.trim_mean(scores[:, 0, :], proportiontocut=0.25, axis=0))
-
-
 def curves(
     runs: list[dict[str, Any]], kinds: dict[str, str], reps: int = 2000, seed: int = 0, window: int = 10
 ) -> dict[str, Any]:
@@ -506,8 +263,6 @@ def curves(
     :param window: number of epochs of the running mean
     :return: policy -> ``n`` (seeds), ``gradient_steps``, ``iqm``, ``ci_low``, ``ci_high``
     """
-    from rliable import library as rly
-
     result: dict[str, Any] = {}
     for policy, kind in kinds.items():
         per_seed = [dict(zip(*paper_curve(run, policy, window), strict=True)) for run in runs if run["kind"] == kind]
@@ -517,16 +272,8 @@ def curves(
         steps = sorted(set.intersection(*(set(curve) for curve in per_seed)))
         if not steps:
             continue
-        scores = np.array([[curve[s] for s in steps] for curve in per_seed])[:, None, :]  # (runs, tasks = 1, epochs)
-        with _seeded(seed):
-            points, intervals = rly.get_interval_estimates({"x": scores}, _iqm_per_epoch, reps=reps)
-        result[policy] = {
-            "n": len(per_seed),
-            "gradient_steps": steps,
-            "iqm": [float(v) for v in points["x"]],
-            "ci_low": [float(v) for v in intervals["x"][0]],
-            "ci_high": [float(v) for v in intervals["x"][1]],
-        }
+        band = iqm_band(np.array([[curve[s] for s in steps] for curve in per_seed]), reps, seed)
+        result[policy] = {"n": len(per_seed), "gradient_steps": steps, **band}
     return result
 
 
@@ -555,7 +302,7 @@ def aggregate(
     :param reps: bootstrap replications
     :param seed: seed of the bootstraps
     :param window: number of epochs of the paper protocol's running mean
-    :param random_walk: the random policy's file (``key_maze.py --random-walk``); default
+    :param random_walk: the random policy's file (``python -m examples.key_maze --random-walk``); default
         ``<folder>/random_walk.json``. It does not depend on the training length, so runs of another length can
         share one file.
     :return: the content of ``summary.json``
@@ -602,7 +349,7 @@ def aggregate(
 
 def random_walk_estimates(path: str | Path, reps: int = 2000, seed: int = 0) -> dict[str, Any] | None:
     """
-    A uniformly random policy's scores (the file written by ``key_maze.py --random-walk``), with the agents'
+    A uniformly random policy's scores (the file written by ``python -m examples.key_maze --random-walk``), with the agents'
     intervals.
 
     :param path: the file, or a folder holding it as ``random_walk.json``
@@ -744,7 +491,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--random-walk",
         type=Path,
         default=None,
-        help="the random policy's scores (key_maze.py --random-walk; default: <folder>/random_walk.json)",
+        help="the random policy's scores (examples.key_maze --random-walk; default: <folder>/random_walk.json)",
     )
     args = parser.parse_args(argv)
     result = aggregate(args.folder, args.reps, args.seed, args.window, args.random_walk)

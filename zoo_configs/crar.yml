@@ -99,12 +99,12 @@ CartPole-v1:
 # its DQN Atari entry, RMSprop 5e-4 and batch 32 as in the paper. gamma 0.9 (the paper's, not the zoo PPO's 0.99):
 # with 0.99 the Q-values of neighbouring actions differ by about 1 %, and neither CRAR nor DQN learned DoorKey-5x5 in
 # 100k steps (results/minigrid_gamma099, seed 0); with 0.9, SB3's DQN with its own CnnPolicy solves Empty-5x5 within
-# 8k steps (examples/minigrid_vs_dqn.py --algo dqn_sb3). The target is refreshed every 250 gradient steps (1000 environment
+# 8k steps (python -m examples.minigrid --algo dqn_sb3). The target is refreshed every 250 gradient steps (1000 environment
 # steps), and epsilon decays from 1 to 0.05 over 30 % of the run: the Atari entry's 1000 gradient steps and 10 %
 # left too few target refreshes and too little exploration in 1e5 steps. The encoder is CRARCnnEncoder with
 # NatureCNN's strided convolutions (convs='nature'): with the paper's stride-1 trunk, 40x40x3 images made CRAR
 # about 7x slower per step than DQN with NatureCNN. An 8-feature abstract state, planning depth 1.
-# examples/minigrid_vs_dqn.py compares CRAR with DQN on these settings (results in docs/results.md).
+# python -m examples.minigrid compares CRAR with DQN on these settings (results in docs/results.md).
 MiniGrid-Empty-8x8-v0: &minigrid-defaults
   env_wrapper:
     - crar_envs.MiniGridPixels:

@@ -122,7 +122,7 @@ def train_offline(
     :param every: gradient steps between checkpoints (0: none)
     :param stop_after_minutes: stop at the first checkpoint after this much training (None: never)
     :param settings: what the run's results depend on; a checkpoint saved with other settings is refused
-    :param meta: this invocation's metadata (``common.run_metadata()``), recorded in its segment
+    :param meta: this invocation's metadata (``examples.records.run_metadata()``), recorded in its segment
     :return: the trained agent and the segments of the run (None when it stopped before the end: rerun to resume)
     """
     segments: list[dict[str, Any]] = []

@@ -3,7 +3,7 @@ CRAR against SB3's DQN on MiniGrid, from pixels: the same encoder, the same sett
 
 Not an experiment of the paper. Each environment is MiniGrid's fully observable RGB image of the grid
 (``crar_envs.minigrid_pixels``: ``RGBImgObsWrapper`` + ``ImgObsWrapper``, channel-first). The settings are the
-environment's entry in the zoo's hyperparameter file (``sb3_crar/crar.yml``; ``MiniGrid-Empty-8x8-v0``'s for an
+environment's entry in the zoo's hyperparameter file (``zoo_configs/crar.yml``; ``MiniGrid-Empty-8x8-v0``'s for an
 environment without one): CRAR with ``CnnPolicy`` and planning depth 1, and DQN with
 
 - the same encoder: ``CRARCnnEncoder`` with the entry's ``features_extractor_kwargs`` (NatureCNN's strided
@@ -27,16 +27,15 @@ per (algorithm, environment, seed), ``<output-dir>/runs/<env>/<algo>_seed<k>.jso
 epsilon-greedy or PPO's sampled actions: whether exploration ever found the goal). ``--aggregate`` reads every run
 file of one environment's folder and writes ``summary.json``, ``summary.md`` and ``returns.png`` to
 ``--output-dir``: per algorithm, the final return's mean and IQM over seeds with 95 % stratified-bootstrap intervals
-(rliable, as in ``examples/aggregate.py``), CRAR against each other algorithm (probability of improvement, whether
+(rliable, :mod:`examples.stats`), CRAR against each other algorithm (probability of improvement, whether
 the intervals separate), the training time, and the return curves with their bands::
 
-    python examples/minigrid_vs_dqn.py --env MiniGrid-Empty-8x8-v0 --seed 0 1 2          # crar and dqn, 3 seeds, 1e5 steps
-    python examples/minigrid_vs_dqn.py --aggregate results/minigrid/runs/MiniGrid-Empty-8x8-v0 \\
+    python -m examples.minigrid --env MiniGrid-Empty-8x8-v0 --seed 0 1 2          # crar and dqn, 3 seeds, 1e5 steps
+    python -m examples.minigrid --aggregate results/minigrid/runs/MiniGrid-Empty-8x8-v0 \\
         --output-dir results/minigrid/Empty-8x8
 
 Needs ``minigrid`` (``pip install "sb3-crar[minigrid]"``) and PyYAML (installed with the ``zoo`` and ``tests``
-extras). (Not named ``minigrid.py``: a script's folder comes first on ``sys.path``, so that name would hide the
-``minigrid`` package from the script itself.)
+extras).
 """
 
 import argparse
@@ -48,7 +47,6 @@ from typing import Any
 import crar_envs
 import numpy as np
 import torch as th
-from common import add_common_arguments, run_metadata, set_threads, write_json
 from stable_baselines3 import DQN, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
@@ -56,8 +54,11 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
 
+from examples.cli import add_common_arguments, set_threads
+from examples.records import experiment_runs, run_metadata, write_json, write_summary
+from examples.stats import compare_means, interval_estimates, interval_text, mean_band
 from sb3_crar import CRAR
-from sb3_crar.policies import DEFAULT_NET_ARCH, CRARCnnEncoder
+from sb3_crar.networks import DEFAULT_NET_ARCH, CRARCnnEncoder
 
 ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
 #: ``dqn_sb3``: SB3's DQN with its own ``CnnPolicy`` (NatureCNN, 512 ReLU features, Adam, gradient clip 10) and the
@@ -92,7 +93,7 @@ def zoo_settings(env_id: str) -> dict[str, Any]:
     """
     import yaml
 
-    config = yaml.safe_load((resources.files("sb3_crar") / "crar.yml").read_text())
+    config = yaml.safe_load((resources.files("sb3_crar.zoo_configs") / "crar.yml").read_text())
     entry = dict(config.get(env_id, config[FALLBACK_ENTRY]))
     wrappers = entry.pop("env_wrapper", [])
     entry["tile_size"] = 8
@@ -377,7 +378,7 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
     Statistics over the seeds present in one environment's folder of run files: per algorithm, the final return's
     mean and IQM with 95 % stratified-bootstrap intervals (rliable) and the training time; CRAR against each other
     algorithm (probability of improvement, whether the mean intervals separate); per evaluation, the mean return with
-    its interval (``aggregate.mean_band``).
+    its interval (:func:`examples.stats.mean_band`).
 
     :param folder: ``<output-dir>/runs/<env>``
     :param output_dir: where ``summary.json``, ``summary.md`` and ``returns.png`` go
@@ -385,8 +386,6 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
     :param seed: seed of the bootstrap
     :return: the summary
     """
-    from aggregate import compare_means, experiment_runs, interval_estimates, mean_band
-
     runs = experiment_runs(folder, "minigrid")
 
     def setting(run: dict[str, Any], key: str) -> str:
@@ -430,9 +429,7 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
         row["train_time_ratio"] = float(np.mean(crar["train_seconds"]) / np.mean(summary["algos"][other]["train_seconds"]))
         row["sentence"] += f"; training time crar / {other} {row['train_time_ratio']:.2f}"
         summary["comparisons"].append(row)
-    output_dir.mkdir(parents=True, exist_ok=True)
-    write_json(output_dir / "summary.json", summary)
-    (output_dir / "summary.md").write_text(summary_markdown(summary))
+    write_summary(output_dir, summary, summary_markdown(summary))
     plot_returns(summary, output_dir / "returns.png")
     return summary
 
@@ -442,8 +439,6 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     :param summary: from :func:`aggregate_runs`
     :return: a Markdown table (final return per algorithm, mean and IQM with 95 % intervals) and the comparisons
     """
-    from aggregate import interval_text
-
     lines = [
         f"{summary['env_id']}, {summary['timesteps']} environment steps: mean return of {summary['final_episodes']} "
         "deterministic episodes after training, mean and IQM over seeds with 95 % stratified-bootstrap intervals.",
