@@ -151,15 +151,13 @@ SECTIONS = ("memory", "gradient_step", "guard", "planning", "throughput")
 
 
 # -- report -------------------------------------------------------------------------------------------------------------
-def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
-    """
-    Check the README's targets (reported, not asserted), one entry per environment or model.
+#: One target check: (key in TARGETS, value, comparison, threshold, how it was measured).
+TargetCheck = tuple[str, float, str, float, str]
 
-    :param results: every section
-    :return: one entry per check with its value, threshold and verdict
-    """
-    checks: list[tuple[str, float, str, float, str]] = []
-    steps = results.get("gradient_step", {"rows": []})
+
+def _gradient_step_checks(steps: dict[str, Any]) -> list[TargetCheck]:
+    """The speedup, efficiency and step-ratio checks, from CRAR's reference rows (summed loss, no options)."""
+    checks: list[TargetCheck] = []
     crar_rows = [r for r in steps["rows"] if r["algo"] == "CRAR" and r["loss_mode"] == "sum"]
     reference = [r for r in crar_rows if not r["options"]]
     for r in reference:
@@ -172,12 +170,23 @@ def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     for r in reference:
         if r["latent"].startswith("vector"):
             checks.append(("step_ratio", r["ratio_to_dqn"], "<=", 1.5, f"{r['env']}, same encoder and Q head"))
-    planning_rows = results.get("planning", {"rows": []})["rows"]
+    return checks
+
+
+def _planning_depth3_checks(planning_rows: list[dict[str, Any]]) -> list[TargetCheck]:
+    """Depth-3 planning of one vector observation against depth 0, batched and through ``policy.predict``."""
+    checks: list[TargetCheck] = []
     for r in planning_rows:
         if r["n_obs"] == 1 and r["depth"] == 3 and "vector" in r["model"]:
             checks.append(("planning_d3", r["batched_ratio_to_d0"], "<=", 2.0, f"{r['model']}, encode + plan"))
             if r["predict_ratio_to_d0"] is not None:
                 checks.append(("planning_d3", r["predict_ratio_to_d0"], "<=", 2.0, f"{r['model']}, policy.predict"))
+    return checks
+
+
+def _overhead_checks(results: dict[str, Any]) -> list[TargetCheck]:
+    """The time ``learn`` spends outside ``train``, and the non-finite guard's cost, where those sections ran."""
+    checks: list[TargetCheck] = []
     if "throughput" in results:
         crar_learn = next(r for r in results["throughput"]["learn"]["rows"] if r["algo"] == "CRAR")
         checks.append(("learn_overhead", crar_learn["outside_train_fraction"], "<=", 0.10, crar_learn["setting"]))
@@ -185,13 +194,42 @@ def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
         guard = results["guard"]
         how = f"{guard['us_per_check']:.0f} µs per check, Catcher"
         checks.append(("guard_cost", guard["fraction_of_step"], "<", 0.03, how))
-    for r in planning_rows:
-        if r["n_obs"] == 1 and r["depth"] == 6:
-            checks.append(("batched_speedup_d6", r["speedup_batched_vs_recursive"], ">=", 10.0, r["model"]))
-    if "memory" in results:
-        plain = next(r for r in results["memory"]["rows"] if not r["optimize_memory_usage"])
-        buffer_gib = max(plain["nbytes_200k"], plain["resident_200k"]) / GIB
-        checks.append(("buffer_gib", buffer_gib, "<", 1.0, "max of nbytes and resident, optimize_memory_usage=False"))
+    return checks
+
+
+def _planning_depth6_checks(planning_rows: list[dict[str, Any]]) -> list[TargetCheck]:
+    """Batched against recursive planning at depth 6, one observation."""
+    return [
+        ("batched_speedup_d6", r["speedup_batched_vs_recursive"], ">=", 10.0, r["model"])
+        for r in planning_rows
+        if r["n_obs"] == 1 and r["depth"] == 6
+    ]
+
+
+def _memory_checks(results: dict[str, Any]) -> list[TargetCheck]:
+    """The full replay buffer's size (without ``optimize_memory_usage``), where the memory section ran."""
+    if "memory" not in results:
+        return []
+    plain = next(r for r in results["memory"]["rows"] if not r["optimize_memory_usage"])
+    buffer_gib = max(plain["nbytes_200k"], plain["resident_200k"]) / GIB
+    return [("buffer_gib", buffer_gib, "<", 1.0, "max of nbytes and resident, optimize_memory_usage=False")]
+
+
+def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """
+    Check the README's targets (reported, not asserted), one entry per environment or model.
+
+    :param results: every section
+    :return: one entry per check with its value, threshold and verdict
+    """
+    planning_rows = results.get("planning", {"rows": []})["rows"]
+    checks = [
+        *_gradient_step_checks(results.get("gradient_step", {"rows": []})),
+        *_planning_depth3_checks(planning_rows),
+        *_overhead_checks(results),
+        *_planning_depth6_checks(planning_rows),
+        *_memory_checks(results),
+    ]
     out = []
     for key, value, op, threshold, how in checks:
         passed = value <= threshold if op == "<=" else value >= threshold if op == ">=" else value < threshold

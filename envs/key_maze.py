@@ -55,7 +55,8 @@ class KeyMazeEnv(gym.Env[np.ndarray, np.int64]):
     :param max_draws: a maze is redrawn at most this many times at reset before giving up
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    # gymnasium.Env declares metadata as a plain class attribute (dict[str, Any]): ClassVar here would clash with it in mypy
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
 
     GRID_SIZE = 8
     CELL_PX = 6

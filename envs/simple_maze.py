@@ -46,7 +46,8 @@ class SimpleMazeEnv(gym.Env[np.ndarray, np.int64]):
     :param render_mode: ``None`` or ``"rgb_array"``
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    # gymnasium.Env declares metadata as a plain class attribute (dict[str, Any]): ClassVar here would clash with it in mypy
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
 
     GRID_SIZE = 8
     CELL_PX = 6

@@ -335,7 +335,7 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     # the training episodes (epsilon-greedy, or PPO's sampled actions), from the Monitors: did exploration ever reach
     # the goal?
     episode_returns = np.concatenate([np.asarray(r, dtype=float) for r in env.env_method("get_episode_rewards")])
-    training = {"episodes": int(len(episode_returns)), "episodes_reaching_goal": int(np.sum(episode_returns > 0))}
+    training = {"episodes": len(episode_returns), "episodes_reaching_goal": int(np.sum(episode_returns > 0))}
     final = {algo: mean_return(model, eval_env, args.final_episodes)}
     meta["wall_seconds"] = round(time.perf_counter() - start, 1)
     result = {

@@ -15,7 +15,7 @@ from stable_baselines3.common.type_aliases import (
     Schedule,
     TensorDict,
 )
-from stable_baselines3.common.utils import LinearSchedule, polyak_update
+from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_crar import losses
 from sb3_crar.allocator import keep_freed_memory
@@ -25,6 +25,7 @@ from sb3_crar.planning import ARGUMENTS as PLANNING_ARGUMENTS
 from sb3_crar.planning import PlanningField, PlanningSettings
 from sb3_crar.policies import CnnPolicy, CRARPolicy, MlpPolicy
 from sb3_crar.validation import (
+    SpaceError,
     check_action_space,
     check_choice,
     check_directions,
@@ -203,7 +204,7 @@ class CRAR(ResumableOffPolicyAlgorithm):
             )
         except ValueError as error:
             if "MultiInputPolicy" in str(error):  # SB3's check of Dict observations names a policy CRAR lacks
-                raise ValueError(_DICT_OBSERVATIONS) from error
+                raise SpaceError(_DICT_OBSERVATIONS) from error
             raise
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
@@ -240,7 +241,7 @@ class CRAR(ResumableOffPolicyAlgorithm):
         ``_setup_model``, so on a new model and on one loaded with changed attributes (``CRAR.load(path, **kwargs)``).
         """
         if isinstance(self.observation_space, spaces.Dict):
-            raise ValueError(_DICT_OBSERVATIONS)
+            raise SpaceError(_DICT_OBSERVATIONS)
         check_action_space(self.action_space)
         n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
         self._validate_activation()
@@ -258,7 +259,7 @@ class CRAR(ResumableOffPolicyAlgorithm):
         check_train_freq(self.train_freq, getattr(self, "n_envs", 1))
         for name in ("gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
             check_real(name, getattr(self, name), 0.0, 1.0)
-        check_real("tau", self.tau, 0.0, 1.0, low_open=True)
+        check_real("tau", self.tau, 0.0, 1.0)  # 0: a frozen target, as SB3 accepts
         if self.max_grad_norm is not None:
             check_real(
                 "max_grad_norm",
@@ -566,7 +567,7 @@ class CRAR(ResumableOffPolicyAlgorithm):
             logged.setdefault("loss", []).append(sum(self.loss_weights[t] * v for t, v in values.items()))
             self._n_updates += 1
             if self._n_updates % self.target_update_interval == 0:
-                polyak_update(self.policy.online_target_sources(), self.policy.target_parameters(), self.tau)
+                self.policy.refresh_targets(self.tau)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         # planned-vs-greedy agreement on 16 observations of the last batch, every AGREEMENT_INTERVAL gradient steps
@@ -584,9 +585,14 @@ class CRAR(ResumableOffPolicyAlgorithm):
         :param observations: a batch of observations (as tensors on the model's device)
         :return: the agreement in [0, 1]
         """
-        with th.no_grad():
-            greedy = self.policy.q_values(self.policy.encode(observations)).argmax(dim=1)
-            planned = self.policy._predict(observations)
+        training = self.policy.training
+        self.policy.set_training_mode(False)  # measured as the agent acts: no BatchNorm update, no dropout
+        try:
+            with th.no_grad():
+                greedy = self.policy.q_values(self.policy.encode(observations)).argmax(dim=1)
+                planned = self.policy._predict(observations)
+        finally:
+            self.policy.set_training_mode(training)
         return float((greedy == planned).float().mean())
 
     def predict(

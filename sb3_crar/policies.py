@@ -17,9 +17,10 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
 from sb3_crar.inference import FusedModelStep
@@ -36,7 +37,7 @@ from sb3_crar.networks import (
     parse_net_arch,
 )
 from sb3_crar.planning import PlanningField, PlanningSettings, plan
-from sb3_crar.validation import agreed_latent_dim, check_action_space, check_int
+from sb3_crar.validation import agreed_latent_dim, check_action_space, check_image_space, check_int
 
 
 def _sample_batch(space: spaces.Space, n: int) -> np.ndarray | dict[str, np.ndarray]:
@@ -211,14 +212,15 @@ class CRARPolicy(BasePolicy):
             shape: tuple[int, ...] = (int(encoder.features_dim),)
         else:
             given = getattr(encoder, "latent_shape", None)
-            if given is None or len(tuple(given)) != 3 or int(tuple(given)[0]) != self.latent_channels:
+            given_shape = () if given is None else tuple(given)
+            if len(given_shape) != 3 or int(given_shape[0]) != self.latent_channels:
                 raise ValueError(
                     f"latent_channels: a structured abstract state of {self.latent_channels} channels needs an encoder "
                     f"that exposes latent_shape = (latent_channels, h, w) = ({self.latent_channels}, h, w) and returns "
                     f"(batch, latent_channels, h, w); {name} has latent_shape={given!r}. Use the CRAR encoder "
                     f"(CRARCnnEncoder), or drop latent_channels for a vector abstract state of features_dim features"
                 )
-            shape = tuple(int(n) for n in given)  # type: ignore[union-attr]
+            shape = tuple(int(n) for n in given_shape)
         obs, _ = self.obs_to_tensor(_sample_batch(self.observation_space, 2))
         was_training = encoder.training
         encoder.train(False)
@@ -290,9 +292,23 @@ class CRARPolicy(BasePolicy):
         yield from self.q_net_target.parameters()
 
     def update_target(self) -> None:
-        """Copy the encoder and Q network into their targets (θe⁻ ← θe, θQ⁻ ← θQ)."""
+        """Copy the encoder and Q network into their targets (θe⁻ ← θe, θQ⁻ ← θQ), buffers included."""
         self.encoder_target.load_state_dict(self.encoder.state_dict())
         self.q_net_target.load_state_dict(self.q_net.state_dict())
+
+    def refresh_targets(self, tau: float) -> None:
+        """
+        The target refresh of a gradient step: θ⁻ ← τ θ + (1 − τ) θ⁻ for the parameters of the target encoder and Q
+        network (SB3's ``polyak_update``; τ = 1 copies them, τ = 0 keeps the targets frozen), and their buffers
+        (state that is not a parameter, e.g. BatchNorm's running statistics) copied, as SB3's DQN copies them.
+
+        :param tau: the soft update coefficient
+        """
+        polyak_update(self.online_target_sources(), self.target_parameters(), tau)
+        with th.no_grad():
+            for online, target in ((self.encoder, self.encoder_target), (self.q_net, self.q_net_target)):
+                for source, buffer in zip(online.buffers(), target.buffers(), strict=True):
+                    buffer.copy_(source)
 
     # -- the paper's functions ---------------------------------------------------------------------------------------
     def _preprocess(self, obs: PyTorchObs) -> th.Tensor:
@@ -435,14 +451,8 @@ class CnnPolicy(CRARPolicy):
         features_extractor_class: type[BaseFeaturesExtractor] = CRARCnnEncoder,
         **kwargs: Any,
     ):
-        is_3d_box = isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 3
-        if issubclass(features_extractor_class, CRARCnnEncoder) and not (
-            is_image_space(observation_space, check_channels=False) or is_3d_box
-        ):
-            raise ValueError(
-                f"observation_space: 'CnnPolicy' expects image observations (channel-first (C, H, W) uint8 images), "
-                f"got {observation_space}; use 'MlpPolicy' for vector observations"
-            )
+        if issubclass(features_extractor_class, CRARCnnEncoder):
+            check_image_space(observation_space, kwargs.get("normalize_images", True))
         super().__init__(
             observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
         )

@@ -11,6 +11,7 @@ from typing import Any, TypeGuard, TypeVar
 
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 
 T = TypeVar("T")
@@ -86,18 +87,51 @@ def check_choice(name: str, value: T, choices: Collection[T]) -> T:
     return value
 
 
+class SpaceError(TypeError, ValueError, AssertionError):
+    """
+    An observation or action space CRAR cannot work with. It is the ``AssertionError`` that SB3 raises for the same
+    case (an action space outside ``supported_action_spaces``, a ``CnnPolicy`` on observations that are not images),
+    so that code written for SB3's algorithms catches it, and the ``TypeError`` / ``ValueError`` of this project's
+    other refusals; its message names the parameter.
+    """
+
+
 def check_action_space(action_space: spaces.Space) -> None:
     """
     Refuse an action space CRAR cannot act in: anything but ``Discrete``, or one not numbered from 0.
 
     :param action_space: the environment's action space
+    :raises SpaceError: for such a space
     """
     if not isinstance(action_space, spaces.Discrete):
-        raise TypeError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
+        raise SpaceError(f"action_space: CRAR supports only gymnasium.spaces.Discrete action spaces, got {action_space}")
     if int(action_space.start) != 0:
-        raise ValueError(
+        raise SpaceError(
             f"action_space: actions must be numbered from 0 (Discrete(n, start=0)), got {action_space}; "
             f"wrap the environment to shift its actions"
+        )
+
+
+def check_image_space(observation_space: spaces.Space, normalize_images: bool) -> None:
+    """
+    Refuse observations that the CNN encoder cannot read as SB3's ``NatureCNN`` refuses them: anything but a
+    channel-first ``(C, H, W)`` Box and, when the policy divides images by 255 (``normalize_images``), anything but
+    uint8 images in [0, 255] (SB3's ``is_image_space``).
+
+    :param observation_space: the environment's observation space
+    :param normalize_images: the policy's ``normalize_images``
+    :raises SpaceError: for such a space, naming the parameter to change
+    """
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 3:
+        raise SpaceError(
+            f"observation_space: 'CnnPolicy' expects image observations (channel-first (C, H, W) uint8 images), "
+            f"got {observation_space}; use 'MlpPolicy' for vector observations"
+        )
+    if normalize_images and not is_image_space(observation_space, check_channels=False, normalized_image=False):
+        raise SpaceError(
+            f"observation_space: with normalize_images=True (the default) 'CnnPolicy' divides observations by 255, "
+            f"which needs uint8 images in [0, 255], got {observation_space}; for images already scaled (e.g. by "
+            f"VecNormalize) pass policy_kwargs=dict(normalize_images=False)"
         )
 
 

@@ -21,7 +21,7 @@ from sb3_crar import CRAR
 ROOT = Path(__file__).resolve().parents[1]
 
 #: A replay buffer of 400, 30 gradient steps in a 300-step ``learn()``, batch 8, a target refresh every 20 steps.
-TINY_SETTINGS = dict(buffer_size=400, learning_starts=270, batch_size=8, target_update_interval=20)
+TINY_SETTINGS: dict[str, Any] = dict(buffer_size=400, learning_starts=270, batch_size=8, target_update_interval=20)
 
 
 def pytest_configure(config):

@@ -1,5 +1,8 @@
 """An SB3 user's own networks: ``net_arch`` as for DQN, any ``BaseFeaturesExtractor`` as the encoder, ``features_dim``."""
 
+from collections.abc import Callable
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -215,7 +218,7 @@ def test_crar_encoder_with_natures_strided_convolutions():
     assert all(conv.stride == (1, 1) for conv in default.trunk if isinstance(conv, nn.Conv2d))
     custom = CRARCnnEncoder(space, convs=[(4, 3, 2), (8, 3), "pool2"])
     assert custom.trunk[0].stride == (2, 2)
-    with pytest.raises(ValueError, match="convs: expected None or 'paper'.*'nature'"):
+    with pytest.raises(ValueError, match=r"convs: expected None or 'paper'.*'nature'"):
         CRARCnnEncoder(space, convs="resnet")
     with pytest.raises(ValueError, match="convs: "):
         CRARCnnEncoder(space, convs=[(4, 0)])
@@ -224,7 +227,7 @@ def test_crar_encoder_with_natures_strided_convolutions():
 
 
 # -- the item of the issue: NatureCNN on Atari-sized frames ----------------------------------------------------------
-def test_nature_cnn_on_84x84_frames_trains_saves_loads_and_plans(tmp_path, make_crar):
+def test_nature_cnn_on_84x84_frames_trains_saves_loads_and_plans(tmp_path: Path, make_crar: Callable[..., CRAR]) -> None:
     model = make_crar(
         "CnnPolicy",
         FrameEnv(),
@@ -234,6 +237,7 @@ def test_nature_cnn_on_84x84_frames_trains_saves_loads_and_plans(tmp_path, make_
         **TINY,
     )
     seen: list[float] = []
+    assert isinstance(model.policy.encoder, NatureCNN)
     hook = model.policy.encoder.cnn.register_forward_pre_hook(lambda _, args: seen.extend([args[0].min(), args[0].max()]))
     model.learn(260)  # 10 gradient steps
     hook.remove()
@@ -251,9 +255,10 @@ def test_nature_cnn_on_84x84_frames_trains_saves_loads_and_plans(tmp_path, make_
     np.testing.assert_array_equal(actions, loaded_actions)
 
 
-def test_crar_encoder_rescales_to_minus_one_one(make_crar):
+def test_crar_encoder_rescales_to_minus_one_one(make_crar: Callable[..., CRAR]) -> None:
     model = make_crar("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10)
     seen: list[float] = []
+    assert isinstance(model.policy.encoder, CRARCnnEncoder) and model.observation_space.shape is not None
     model.policy.encoder.trunk.register_forward_pre_hook(lambda _, args: seen.extend([args[0].min(), args[0].max()]))
     model.predict(np.full(model.observation_space.shape, 255, np.uint8), deterministic=True)
     model.predict(np.zeros(model.observation_space.shape, np.uint8), deterministic=True)

@@ -139,7 +139,7 @@ def test_simple_maze_walls_block_and_doorway() -> None:
     env.reset(seed=0)
     # Next to the inner wall, moving into it leaves the agent in place.
     env.set_state((2, 3))
-    obs, reward, terminated, truncated, info = env.step(RIGHT)
+    _obs, reward, terminated, truncated, info = env.step(RIGHT)
     assert info["agent_pos"] == (2, 3) and reward == 0.0 and not terminated and not truncated
     env.set_state((2, 5))
     assert env.step(LEFT)[4]["agent_pos"] == (2, 5)
@@ -468,7 +468,7 @@ def test_invalid_actions_are_refused_and_change_nothing(env_id: str, action: obj
     n_actions = int(env.action_space.n)  # type: ignore[attr-defined]
     if isinstance(action, str) and action == "n":
         action = n_actions
-    obs, info = env.reset(seed=0)
+    env.reset(seed=0)
     with pytest.raises(ValueError, match=rf"action must be an integer in \[0, {n_actions - 1}\]"):
         env.step(action)
     # the refused action left the state as it was: the same step from a fresh copy gives the same result

@@ -523,9 +523,9 @@ def test_minigrid_runs_the_zoos_ppo_as_a_yardstick(tmp_path, run_example):
 
 def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take():
     pytest.importorskip("minigrid")
+    args = ["--env", "MiniGrid-DoorKey-5x5-v0", "--algo", "ppo_zoo", "--tile-size", "4", "--timesteps", "8"]
     completed = subprocess.run(
-        [sys.executable, "-m", "examples.minigrid", "--env", "MiniGrid-DoorKey-5x5-v0", "--algo", "ppo_zoo"]
-        + ["--tile-size", "4", "--timesteps", "8"],
+        [sys.executable, "-m", "examples.minigrid", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -29,8 +29,12 @@ def test_patch_conv_matches_conv2d_and_its_gradients(in_channels: int, kernel: i
     assert got.is_contiguous(memory_format=th.channels_last)
     th.testing.assert_close(got, expected)
     grad = th.randn_like(expected)
-    conv_params = [x, conv.weight] + ([conv.bias] if bias else [])
-    patch_params = [x, patch.weight] + ([patch.bias] if bias else [])
+    conv_params: list[th.Tensor] = [x, conv.weight]
+    patch_params: list[th.Tensor] = [x, patch.weight]
+    if bias:
+        assert conv.bias is not None and patch.bias is not None
+        conv_params.append(conv.bias)
+        patch_params.append(patch.bias)
     for a, b in zip(th.autograd.grad(expected, conv_params, grad), th.autograd.grad(got, patch_params, grad), strict=True):
         th.testing.assert_close(b, a)
 

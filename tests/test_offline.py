@@ -97,7 +97,7 @@ def test_learn_offline_needs_data(make_crar):
 
 
 # -- the accept hook ------------------------------------------------------------------------------------------------
-def test_rejected_transitions_are_never_stored_and_each_starts_a_new_episode(maze_model):
+def test_rejected_transitions_are_never_stored_and_each_starts_a_new_episode(maze_model: Callable[..., CRAR]) -> None:
     model = maze_model()
     decisions: list[bool] = []
 
@@ -108,7 +108,7 @@ def test_rejected_transitions_are_never_stored_and_each_starts_a_new_episode(maz
     ResetCounter.resets = 0
     collect_random_transitions(model, 300, accept=accept)
     buffer = model.replay_buffer
-    assert buffer.size() == 300 and decisions.count(True) == 300
+    assert buffer is not None and buffer.size() == 300 and decisions.count(True) == 300
     n_rejected = decisions.count(False)
     assert n_rejected > 10  # a random walk from the doorway (row 4) often moves up
     assert rows(buffer.next_observations[:300, 0]).min() > 3 and rows(buffer.observations[:300, 0]).min() > 3

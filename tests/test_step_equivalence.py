@@ -9,17 +9,19 @@ policy) takes one step on the same fixed batch: the losses and every updated par
 
 import copy
 import math
+from typing import cast
 
 import pytest
 import torch as th
 import torch.nn.functional as F
 
 from sb3_crar import CRAR
+from sb3_crar.networks import CRARCnnEncoder
 
 C_D = 5.0
 
 
-def reference_encode(encoder: th.nn.Module, obs: th.Tensor) -> th.Tensor:
+def reference_encode(encoder: CRARCnnEncoder, obs: th.Tensor) -> th.Tensor:
     """The paper's encoder from the module's weights: conv → tanh → pool, NCHW, every step written out."""
     convs = [m for m in encoder.trunk if isinstance(m, th.nn.Conv2d)]
     h = obs.float() / 255.0 * 2.0 - 1.0
@@ -30,6 +32,7 @@ def reference_encode(encoder: th.nn.Module, obs: th.Tensor) -> th.Tensor:
     h = th.tanh(F.conv2d(h, *w[2], padding=1))  # Conv 32 (3x3), "same"
     h = F.max_pool2d(h, 3)
     if encoder.latent_channels is not None:  # structured: a linear 1x1 convolution
+        assert isinstance(encoder.head, th.nn.Conv2d)
         return F.conv2d(h, encoder.head.weight.contiguous(), encoder.head.bias)
     x = h.reshape(h.shape[0], -1)
     linears = [m for m in encoder.head.modules() if isinstance(m, th.nn.Linear)]
@@ -76,7 +79,8 @@ def reference_step(model: CRAR, data) -> tuple[dict[str, th.Tensor], list[th.Ten
     policy = copy.deepcopy(model.policy)
     params = list(policy.online_parameters())
     terms = reference_losses(policy, data, model.gamma)
-    total = sum(model.loss_weights[t] * v for t, v in terms.items())
+    total = cast(th.Tensor, sum(model.loss_weights[t] * v for t, v in terms.items()))  # sum's start 0 never stays alone
+    assert isinstance(model.learning_rate, float) and model.max_grad_norm is not None  # the test's settings
     optimizer = th.optim.RMSprop(params, lr=model.learning_rate, alpha=0.9, eps=1e-4, foreach=False)
     optimizer.zero_grad()
     total.backward()

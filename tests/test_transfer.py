@@ -82,10 +82,10 @@ def test_negate_replay_buffer_in_place_and_twice_is_identity(optimize_memory_usa
 
 def test_negate_replay_buffer_validates_the_buffer():
     box = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-    with pytest.raises(TypeError, match="buffer.observation_space: negative images need a uint8 Box"):
+    with pytest.raises(TypeError, match=r"buffer\.observation_space: negative images need a uint8 Box"):
         negate_replay_buffer(ReplayBuffer(10, box, spaces.Discrete(2)))
     image = spaces.Box(0, 255, shape=(1, 6, 6), dtype=np.uint8)
-    with pytest.raises(TypeError, match="buffer.observation_space: negative images need a uint8 Box"):
+    with pytest.raises(TypeError, match=r"buffer\.observation_space: negative images need a uint8 Box"):
         negate_replay_buffer(DictReplayBuffer(10, spaces.Dict({"image": image}), spaces.Discrete(2)))  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="buffer: expected a stable_baselines3 ReplayBuffer"):
         negate_replay_buffer(np.zeros((10, 1, 6, 6), dtype=np.uint8))  # type: ignore[arg-type]

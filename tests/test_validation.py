@@ -1,6 +1,7 @@
 """What users pass is checked at construction, with an error that names the parameter."""
 
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -13,8 +14,9 @@ from sb3_crar.planning import PlanningSettings
 
 
 class ContinuousEnv(gym.Env):
-    observation_space = spaces.Box(-1, 1, (3,), np.float32)
-    action_space = spaces.Box(-1, 1, (1,), np.float32)
+    # Space, not Box: the subclasses below replace them with other spaces
+    observation_space: spaces.Space[Any] = spaces.Box(-1, 1, (3,), np.float32)
+    action_space: spaces.Space[Any] = spaces.Box(-1, 1, (1,), np.float32)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -25,7 +27,7 @@ class ContinuousEnv(gym.Env):
 
 
 def test_continuous_action_space():
-    with pytest.raises(TypeError, match="action_space.*Discrete"):
+    with pytest.raises(TypeError, match=r"action_space.*Discrete"):
         CRAR("MlpPolicy", ContinuousEnv())
 
 
@@ -46,11 +48,11 @@ def test_actions_not_numbered_from_zero_are_refused():
 
 def test_dict_observations_are_refused_with_a_way_out():
     """SB3's own message names ``MultiInputPolicy``, which CRAR does not have."""
-    with pytest.raises(ValueError, match="observation_space: .*not Dict.*FlattenObservation"):
+    with pytest.raises(ValueError, match=r"observation_space: .*not Dict.*FlattenObservation"):
         CRAR("MlpPolicy", DictEnv())
     from sb3_crar.policies import MlpPolicy
 
-    with pytest.raises(ValueError, match="observation_space: .*not Dict"):
+    with pytest.raises(ValueError, match=r"observation_space: .*not Dict"):
         CRAR(MlpPolicy, DictEnv())  # a policy class skips SB3's check
 
 
@@ -102,12 +104,12 @@ def test_branching_larger_than_the_action_count(make_crar):
 
 
 def test_branching_list_too_short(make_crar):
-    with pytest.raises(ValueError, match="planning_branching.*one entry per tree level"):
+    with pytest.raises(ValueError, match=r"planning_branching.*one entry per tree level"):
         make_crar(planning_depth=3, planning_branching=[2, 2])
 
 
 def test_negative_depth(make_crar):
-    with pytest.raises(ValueError, match="planning_depth.*>= 0"):
+    with pytest.raises(ValueError, match=r"planning_depth.*>= 0"):
         make_crar(planning_depth=-1)
 
 
@@ -119,19 +121,19 @@ def test_latent_dimension_zero(make_crar):
 
 
 def test_structured_latent_needs_cnn(make_crar):
-    with pytest.raises(ValueError, match="latent_channels.*CnnPolicy"):
+    with pytest.raises(ValueError, match=r"latent_channels.*CnnPolicy"):
         make_crar(policy_kwargs=dict(latent_channels=3))
 
 
 def test_cnn_policy_on_vector_observations():
-    with pytest.raises(ValueError, match="observation_space.*MlpPolicy"):
+    with pytest.raises(ValueError, match=r"observation_space.*MlpPolicy"):
         CRAR("CnnPolicy", "CartPole-v1")
 
 
 def test_bad_loss_settings(make_crar):
-    with pytest.raises(ValueError, match="loss_weights.*unknown"):
+    with pytest.raises(ValueError, match=r"loss_weights.*unknown"):
         make_crar(loss_weights={"bogus": 1.0})
-    with pytest.raises(ValueError, match="loss_weights.*>= 0"):
+    with pytest.raises(ValueError, match=r"loss_weights.*>= 0"):
         make_crar(loss_weights={"mf": -1.0})
     with pytest.raises(ValueError, match="loss_mode"):
         make_crar(loss_mode="fused")
@@ -158,7 +160,7 @@ def test_wrong_observation_shape_at_predict(make_crar):
 
 
 # -- every setting is checked before anything trains -----------------------------------------------------------------
-REFUSED = [
+REFUSED: list[tuple[str, dict[str, Any]]] = [
     ("batch_size", dict(batch_size=0)),
     ("batch_size", dict(batch_size=-3)),
     ("batch_size", dict(batch_size=8.0)),
@@ -167,7 +169,6 @@ REFUSED = [
     ("gamma", dict(gamma=float("nan"))),
     ("learning_starts", dict(learning_starts=-5)),
     ("buffer_size", dict(buffer_size=0)),
-    ("tau", dict(tau=0.0)),
     ("tau", dict(tau=1.5)),
     ("gradient_steps", dict(gradient_steps=-2)),
     ("gradient_steps", dict(gradient_steps=1.5)),
@@ -212,22 +213,22 @@ REFUSED = [
 ]
 
 
-@pytest.mark.parametrize("name, kwargs", REFUSED, ids=[f"{name}={list(kw.values())[0]}" for name, kw in REFUSED])
+@pytest.mark.parametrize("name, kwargs", REFUSED, ids=[f"{name}={next(iter(kw.values()))}" for name, kw in REFUSED])
 def test_refused_setting_names_the_parameter(name, kwargs, make_crar):
     with pytest.raises(ValueError, match=name):
         make_crar(**kwargs)
 
 
 def test_latent_channels_zero_is_refused_at_construction():
-    with pytest.raises(ValueError, match="latent_channels.*>= 1"):
+    with pytest.raises(ValueError, match=r"latent_channels.*>= 1"):
         CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, policy_kwargs=dict(latent_channels=0))
 
 
 def test_error_messages_give_the_accepted_range(make_crar):
     with pytest.raises(ValueError, match=r"gamma: must be in \[0.0, 1.0\], got 2.0"):
         make_crar(gamma=2.0)
-    with pytest.raises(ValueError, match=r"tau: must be in \(0.0, 1.0\]"):
-        make_crar(tau=0.0)
+    with pytest.raises(ValueError, match=r"tau: must be in \[0.0, 1.0\], got 1.5"):
+        make_crar(tau=1.5)
     with pytest.raises(ValueError, match="batch_size: must be an integer >= 1, got 0"):
         make_crar(batch_size=0)
     with pytest.raises(ValueError, match=r"gradient_steps: must be an integer >= 0 .*, or -1"):
@@ -239,7 +240,7 @@ def test_error_messages_give_the_accepted_range(make_crar):
 def test_episode_train_freq_needs_one_env():
     from stable_baselines3.common.env_util import make_vec_env
 
-    with pytest.raises(ValueError, match="train_freq.*n_envs=2"):
+    with pytest.raises(ValueError, match=r"train_freq.*n_envs=2"):
         CRAR("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2), train_freq=(1, "episode"))
 
 
@@ -280,7 +281,7 @@ def test_planning_depth_60_is_refused_instantly_by_the_setter():
     model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, planning_depth=3)
     for depth in (60, 22, 10**12):
         start = time.perf_counter()
-        with pytest.raises(ValueError, match="planning_depth.*max_planning_nodes"):
+        with pytest.raises(ValueError, match=r"planning_depth.*max_planning_nodes"):
             model.planning_depth = depth
         assert time.perf_counter() - start < 0.1
     # a refused setting changes nothing

@@ -116,12 +116,14 @@ def test_the_wheel_ships_the_hyperparameters(tmp_path):
         names = archive.namelist()
         assert archive.read("sb3_crar/zoo_configs/crar.yml") == CONFIG.read_bytes()
     assert "sb3_crar/crar.yml" not in names
+    # the PEP 561 markers: type checkers read the installed packages' annotations
+    assert {"sb3_crar/py.typed", "crar_envs/py.typed"} <= set(names)
 
 
 def test_a_missing_package_file_names_the_fix(monkeypatch):
     monkeypatch.setattr(zoo, "CONFIG_NAME", "missing.yml")
     assert zoo.default_config() is None
-    with pytest.raises(FileNotFoundError, match="missing.yml not found in the installed sb3_crar package: pass -conf FILE"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.yml not found in the installed sb3_crar package: pass -conf FILE"):
         zoo.zoo_argv("train", [])
 
 
