@@ -32,6 +32,7 @@ Usage::
     python -m benchmarks.bench                 # full run (minutes; run it on a quiet machine)
     python -m benchmarks.bench --quick         # CI-sized run, under a minute
     python -m benchmarks.bench --threads 4 --output-dir /tmp/bench
+    python -m benchmarks.bench --quick --device cuda   # every model on the GPU (default: cpu, the CPU time)
     python -m benchmarks.bench --baseline ed6c3d9 --profile   # old and new trees side by side, and the time breakdown
 """
 
@@ -47,11 +48,12 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.utils import get_device
 
 from benchmarks.helpers import BATCH_SIZE, GIB, SEED, Budget, machine_description, table, timed
 from benchmarks.memory import FULL_BUFFER_TRANSITIONS, bench_memory, markdown_memory
 from benchmarks.planning import bench_planning, markdown_planning
-from benchmarks.step import bench_gradient_steps, markdown_table
+from benchmarks.step import DEVICES, bench_gradient_steps, markdown_table
 from benchmarks.throughput import bench_throughput, markdown_throughput
 from sb3_crar import CRAR
 
@@ -105,7 +107,7 @@ QUICK = Budget(
 
 
 # -- 1. gradient step time: benchmarks.step ------------------------------------------------------------------------------
-def bench_steps(budget: Budget, baseline: str | None, threads: int, breakdown: bool) -> dict[str, Any]:
+def bench_steps(budget: Budget, baseline: str | None, threads: int, breakdown: bool, device: str = "cpu") -> dict[str, Any]:
     """
     The gradient-step section (:func:`step.bench_gradient_steps`): each source tree in a worker process of its own.
 
@@ -113,6 +115,7 @@ def bench_steps(budget: Budget, baseline: str | None, threads: int, breakdown: b
     :param baseline: a commit to compare with (None: this checkout only)
     :param threads: torch threads of each worker
     :param breakdown: also time where a step's time goes, operator by operator
+    :param device: the models' device
     :return: the section of the results
     """
     return bench_gradient_steps(
@@ -124,26 +127,29 @@ def bench_steps(budget: Budget, baseline: str | None, threads: int, breakdown: b
         threads=threads,
         baseline=baseline,
         breakdown_steps=10 * budget.step_k if breakdown else 0,
+        device=device,
     )
 
 
-def guard_cost(steps: dict[str, Any], repeats: int = 2000) -> dict[str, Any]:
+def guard_cost(steps: dict[str, Any], repeats: int = 2000, device: str = "cpu") -> dict[str, Any]:
     """
     Cost of the non-finite guard (``CRAR._check_finite``, one check over every loss term of a step) against the
     catcher's gradient step.
 
     :param steps: the gradient-step section
     :param repeats: checks timed
-    :return: microseconds per check and the fraction of a step
+    :param device: the model's device
+    :return: microseconds per check, the fraction of a step, the number of terms and the device
     """
-    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=64, learning_starts=64, seed=SEED, device="cpu")
+    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=64, learning_starts=64, seed=SEED, device=device)
     model.learn(64)
     terms = model.compute_losses(model.replay_buffer.sample(BATCH_SIZE))  # type: ignore[union-attr]
     terms = {term: value.detach() for term, value in terms.items()}
     model._check_finite(terms)
     seconds = min(timed(partial(model._check_finite, terms))[0] for _ in range(repeats))
     row = next(r for r in steps["rows"] if r["label"] == "CRAR Catcher-v0 vector 3 sum")
-    return {"us_per_check": 1e6 * seconds, "fraction_of_step": 1000.0 * seconds / row["ms_per_step"], "terms": len(terms)}
+    fraction = 1000.0 * seconds / row["ms_per_step"]
+    return {"us_per_check": 1e6 * seconds, "fraction_of_step": fraction, "terms": len(terms), "device": str(model.device)}
 
 
 #: The sections, in the order they run.
@@ -255,7 +261,9 @@ def markdown(results: dict[str, Any]) -> str:
         f"{machine['platform']}, load average at start {machine['load_average_at_start']}",
         f"- Python {machine['python']}, torch {machine['torch']}, stable-baselines3 {machine['stable_baselines3']}, "
         f"numpy {machine['numpy']}",
-        f"- torch threads: {machine['torch_threads']}; device: cpu; seed {SEED}; wall time {meta['wall_time_s']:.1f} s",
+        f"- torch threads: {machine['torch_threads']}; device: {meta.get('torch_device', 'cpu')}"
+        + (f" ({meta['cuda_device_name']})" if meta.get("cuda_device_name") else "")
+        + f"; seed {SEED}; wall time {meta['wall_time_s']:.1f} s",
     ]
     if "gradient_step" in results:
         lines += ["", "## 1. Gradient step time (batch 32)", "", *markdown_table(results["gradient_step"])]
@@ -313,6 +321,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     parser.add_argument("--baseline", help="a commit of this repository to time side by side, e.g. ed6c3d9")
     parser.add_argument(
+        "--device",
+        default="cpu",
+        choices=DEVICES,
+        help="device of every model built, CRAR and DQN (default cpu: the benchmark measures CPU time; auto: CUDA where "
+        "there is one)",
+    )
+    parser.add_argument(
         "--sections",
         nargs="+",
         choices=list(SECTIONS),
@@ -322,6 +337,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     if "guard" in args.sections and "gradient_step" not in args.sections:
         parser.error("--sections: guard needs gradient_step")
+    if args.device == "cuda" and not th.cuda.is_available():
+        parser.error("--device cuda: no CUDA device here")
+    device = get_device(args.device)
     argv_used = sys.argv[1:] if argv is None else argv
 
     start = time.perf_counter()
@@ -335,18 +353,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "python_executable": sys.executable,
             "quick": args.quick,
             "threads": args.threads,
+            "device": args.device,
+            "torch_device": str(device),
+            "cuda_device_name": th.cuda.get_device_name(device) if device.type == "cuda" else None,
             "seed": SEED,
             "budget": budget.__dict__,
             "sections": args.sections,
             "machine": machine_description(),
         }
     }
+    steps = partial(bench_steps, baseline=args.baseline, threads=args.threads, breakdown=args.profile, device=args.device)
     sections: list[tuple[str, Callable[[Budget], dict[str, Any]]]] = [
-        ("memory", bench_memory),
-        ("gradient_step", partial(bench_steps, baseline=args.baseline, threads=args.threads, breakdown=args.profile)),
-        ("guard", lambda _: guard_cost(results["gradient_step"])),
-        ("planning", bench_planning),
-        ("throughput", bench_throughput),
+        ("memory", partial(bench_memory, device=args.device)),
+        ("gradient_step", steps),
+        ("guard", lambda _: guard_cost(results["gradient_step"], device=args.device)),
+        ("planning", partial(bench_planning, device=args.device)),
+        ("throughput", partial(bench_throughput, device=args.device)),
     ]
     for name, bench in sections:
         if name not in args.sections:

@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+import torch as th
 from torch.utils.flop_counter import FlopCounterMode
 
 from examples.records import machine
@@ -110,15 +111,26 @@ def resident_bytes() -> int:
     return int(peak) if sys.platform == "darwin" else int(peak) * 1024
 
 
+def synchronize() -> None:
+    """
+    Wait for the work queued on the GPU (CUDA runs its kernels asynchronously), so that a timing covers it; nothing
+    where CUDA is not in use (a run on the CPU).
+    """
+    if th.cuda.is_initialized():
+        th.cuda.synchronize()
+
+
 def timed(fn: Callable[[], T]) -> tuple[float, T]:
     """
-    Wall time of one call.
+    Wall time of one call (with a model on a GPU: until its queued work is done, see :func:`synchronize`).
 
     :param fn: the function to call
     :return: seconds, and what the function returned
     """
+    synchronize()
     start = time.perf_counter()
     out = fn()
+    synchronize()
     return time.perf_counter() - start, out
 
 

@@ -76,11 +76,12 @@ def buffer_memory(n_transitions: int, optimize_memory_usage: bool) -> dict[str, 
     return result
 
 
-def crar_accepts_optimize_memory_usage() -> dict[str, Any]:
+def crar_accepts_optimize_memory_usage(device: str = "cpu") -> dict[str, Any]:
     """
     Try CRAR with ``optimize_memory_usage=True`` (and ``handle_timeout_termination=False``) and a tiny ``learn()``.
 
-    :return: ``{"accepted": bool, "error": str | None}``
+    :param device: the model's device
+    :return: ``{"accepted": bool, "error": str | None, "device": str}``
     """
     try:
         model = CRAR(
@@ -93,21 +94,23 @@ def crar_accepts_optimize_memory_usage() -> dict[str, Any]:
             replay_buffer_kwargs=dict(handle_timeout_termination=False),
             policy_kwargs=dict(latent_channels=3),
             seed=SEED,
-            device="cpu",
+            device=device,
         )
         model.learn(22)
         ok = bool(getattr(model.replay_buffer, "optimize_memory_usage", False)) and model._n_updates > 0
-        return {"accepted": ok, "error": None if ok else "buffer not in optimize_memory_usage mode or no update"}
+        reason = None if ok else "buffer not in optimize_memory_usage mode or no update"
+        return {"accepted": ok, "error": reason, "device": str(model.device)}
     except (ValueError, NotImplementedError) as error:  # a refusal of the setting (any other error is a bug)
-        return {"accepted": False, "error": f"{type(error).__name__}: {error}"}
+        return {"accepted": False, "error": f"{type(error).__name__}: {error}", "device": device}
 
 
-def bench_memory(budget: Budget) -> dict[str, Any]:
+def bench_memory(budget: Budget, device: str = "cpu") -> dict[str, Any]:
     """
     Replay buffer memory for 2·10^5 key-maze transitions (measured on ``budget.buffer_transitions`` and scaled
     linearly when smaller), with and without ``optimize_memory_usage``.
 
     :param budget: sizes of the run
+    :param device: the device of the CRAR model that tries ``optimize_memory_usage`` (the buffers are NumPy arrays)
     :return: the section of the results
     """
     scale = FULL_BUFFER_TRANSITIONS / budget.buffer_transitions
@@ -131,7 +134,7 @@ def bench_memory(budget: Budget) -> dict[str, Any]:
             else f"measured on {budget.buffer_transitions} transitions and scaled x{scale:g} to {FULL_BUFFER_TRANSITIONS}"
         ),
         "rows": rows,
-        "crar_optimize_memory_usage": crar_accepts_optimize_memory_usage(),
+        "crar_optimize_memory_usage": crar_accepts_optimize_memory_usage(device),
     }
 
 

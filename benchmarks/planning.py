@@ -72,11 +72,12 @@ def planning_observations(env_id: str, n: int) -> np.ndarray:
     return np.stack(frames)
 
 
-def bench_planning(budget: Budget) -> dict[str, Any]:
+def bench_planning(budget: Budget, device: str = "cpu") -> dict[str, Any]:
     """
     Latency per action of the batched and the recursive planners (and of ``policy.predict``), per depth and batch.
 
     :param budget: sizes of the run
+    :param device: the models' device (the observations are put there before the timed calls)
     :return: the section of the results
     """
     models = [
@@ -86,7 +87,7 @@ def bench_planning(budget: Budget) -> dict[str, Any]:
     rows = []
     for name, env_id, kwargs in models:
         th.manual_seed(SEED)
-        model = CRAR("CnnPolicy", env_id, learning_starts=0, buffer_size=10, policy_kwargs=kwargs, seed=SEED, device="cpu")
+        model = CRAR("CnnPolicy", env_id, learning_starts=0, buffer_size=10, policy_kwargs=kwargs, seed=SEED, device=device)
         policy = model.policy
         policy.set_training_mode(False)
         all_obs = planning_observations(env_id, max(PLANNING_BATCHES))
@@ -94,7 +95,7 @@ def bench_planning(budget: Budget) -> dict[str, Any]:
         flops_per_action: dict[int, float] = {}
         for n_obs in sorted(PLANNING_BATCHES):
             obs_np = all_obs[:n_obs]
-            obs = th.as_tensor(obs_np)
+            obs = th.as_tensor(obs_np, device=policy.device)
             n_rec = min(n_obs, budget.recursive_max_obs)
             # Warm-up, FLOPs and the recursive planner, depth by depth; then the timed calls of every depth
             # interleaved round by round, so that a change of the machine's load reaches all depths alike.
@@ -141,6 +142,7 @@ def bench_planning(budget: Budget) -> dict[str, Any]:
                     {
                         "model": name,
                         "env": env_id,
+                        "device": str(policy.device),
                         "depth": depth,
                         "branching": branching,
                         "n_obs": n_obs,
@@ -157,6 +159,7 @@ def bench_planning(budget: Budget) -> dict[str, Any]:
                     }
                 )
     return {
+        "device": device,
         "batched": "policy.encode + sb3_crar.planning.plan on a uint8 tensor",
         "predict": (
             "policy.predict(numpy obs, deterministic=True): batched planner plus SB3's numpy/tensor conversions"

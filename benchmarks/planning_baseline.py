@@ -40,14 +40,23 @@ def worker(seconds: float) -> dict[str, float]:
     from sb3_crar.planning import plan, resolve_branching
 
     th.set_num_threads(1)
-    model = CRAR("CnnPolicy", "CRAR/Catcher-v0", learning_starts=0, buffer_size=10, policy_kwargs=dict(latent_dim=3), seed=0)
+    # on the CPU, as the 1-thread timings say (the default device, "auto", would be CUDA where there is one)
+    model = CRAR(
+        "CnnPolicy",
+        "CRAR/Catcher-v0",
+        learning_starts=0,
+        buffer_size=10,
+        policy_kwargs=dict(latent_dim=3),
+        seed=0,
+        device="cpu",
+    )
     policy = model.policy
     policy.set_training_mode(False)
     env = model.get_env()
     assert env is not None
     obs_np = env.reset()
     assert isinstance(obs_np, np.ndarray)
-    obs = th.as_tensor(obs_np)
+    obs = th.as_tensor(obs_np, device=policy.device)
     branching = {d: resolve_branching(None, d, policy.n_actions) for d in DEPTHS}
 
     def act(depth: int) -> Any:

@@ -34,6 +34,8 @@ from typing import Any
 
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from benchmarks.helpers import synchronize
+
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE_DIR = ROOT / "benchmarks" / ".baseline"
 BATCH_SIZE = 32
@@ -42,6 +44,8 @@ SEED = 0
 PROTOCOL = "@step-worker "
 #: Square matrix size of the GEMM rate measurement.
 GEMM_SIZE = 512
+#: The accepted ``--device`` values: SB3's ``device`` of every model built (``auto``: CUDA where there is one).
+DEVICES = ("cpu", "cuda", "auto")
 
 #: Operator groups of the time breakdown, by ATen operator name (a trailing ``*``: a prefix); the rest is "other".
 OP_GROUPS: list[tuple[str, tuple[str, ...]]] = [
@@ -129,7 +133,7 @@ def step_configs(separate_envs: tuple[str, ...], stop_gradient: bool = True) -> 
 
 
 # -- inside a worker ------------------------------------------------------------------------------------------------
-def build_model(config: StepConfig, buffer_fill: int, learning_starts: int | None = None) -> Any:
+def build_model(config: StepConfig, buffer_fill: int, learning_starts: int | None = None, device: str = "cpu") -> Any:
     """
     Build a configuration with the ``sb3_crar`` of this process: SB3's DQN with CRAR's encoder (``CRARCnnEncoder``,
     3 features) and CRAR's Q head (dense 20, 50, 20, tanh), or CRAR with the paper's settings; batch 32, RMSprop.
@@ -137,6 +141,7 @@ def build_model(config: StepConfig, buffer_fill: int, learning_starts: int | Non
     :param config: the row
     :param buffer_fill: replay buffer size (and ``learning_starts`` unless given)
     :param learning_starts: random transitions collected before training (default ``buffer_fill``)
+    :param device: the model's device (SB3's ``device``: ``"cpu"``, ``"cuda"``, ``"auto"``)
     :return: the model, its buffer not filled yet
     """
     import torch as th
@@ -154,7 +159,7 @@ def build_model(config: StepConfig, buffer_fill: int, learning_starts: int | Non
         learning_starts=buffer_fill if learning_starts is None else learning_starts,
         batch_size=BATCH_SIZE,
         seed=SEED,
-        device="cpu",
+        device=device,
     )
     if config.algo == "DQN":
         policy_kwargs = dict(
@@ -190,25 +195,29 @@ def build_model(config: StepConfig, buffer_fill: int, learning_starts: int | Non
     )
 
 
-def gemm_gflops(size: int = GEMM_SIZE, repeats: int = 10) -> float:
+def gemm_gflops(size: int = GEMM_SIZE, repeats: int = 10, device: str = "cpu") -> float:
     """
-    This process's fp32 matrix-multiply rate (best of a few ``size × size`` products).
+    This process's fp32 matrix-multiply rate (best of a few ``size × size`` products) on a device.
 
     :param size: matrix size
     :param repeats: products timed
+    :param device: where the matrices are (the models' device)
     :return: GFLOP/s
     """
     import torch as th
+    from stable_baselines3.common.utils import get_device
 
-    a, b = th.randn(size, size), th.randn(size, size)
+    a, b = th.randn(size, size, device=get_device(device)), th.randn(size, size, device=get_device(device))
     a @ b
     best = min(_timed(lambda: a @ b) for _ in range(repeats))
     return 2 * size**3 / best / 1e9
 
 
 def _timed(fn: Any) -> float:
+    synchronize()
     start = time.perf_counter()
     fn()
+    synchronize()  # a model on a GPU: until its queued work is done
     return time.perf_counter() - start
 
 
@@ -269,8 +278,15 @@ class OperatorTimer(TorchDispatchMode):
         return out
 
 
-def worker_main() -> None:
-    """The worker loop: read one JSON command per line on stdin, answer on stdout after :data:`PROTOCOL`."""
+def handle_command(command: dict[str, Any], models: dict[str, Any]) -> dict[str, Any] | None:
+    """
+    Carry out one command of the worker protocol (what :func:`worker_main` does with each line it reads).
+
+    :param command: the command: ``setup`` (build every configuration on ``command["device"]``, fill its buffer,
+        count its FLOPs, warm up), ``time``, ``breakdown`` or ``exit``
+    :param models: the worker's models by label, filled by ``setup``
+    :return: the answer, None for ``exit``
+    """
     import numpy as np
     import torch as th
     from stable_baselines3.common.logger import configure
@@ -278,45 +294,49 @@ def worker_main() -> None:
 
     import sb3_crar
 
+    if command["cmd"] == "setup":
+        th.set_num_threads(command["threads"])
+        th.manual_seed(SEED)
+        np.random.seed(SEED)
+        flops: dict[str, float] = {}
+        skipped: dict[str, str] = {}
+        devices: dict[str, str] = {}
+        for raw in command["configs"]:
+            config = StepConfig(**raw)
+            try:
+                model = build_model(config, command["buffer_fill"], device=command.get("device", "cpu"))
+            except TypeError as error:  # an option this tree does not have
+                skipped[config.label] = str(error)
+                continue
+            model.learn(command["buffer_fill"])
+            model.set_logger(configure(None, [""]))
+            with FlopCounterMode(display=False) as counter:
+                model.train(gradient_steps=command["k"], batch_size=BATCH_SIZE)
+            flops[config.label] = counter.get_total_flops() / command["k"]
+            model.train(gradient_steps=command["warmup"], batch_size=BATCH_SIZE)
+            models[config.label] = model
+            devices[config.label] = str(model.device)
+        return {"flops": flops, "skipped": skipped, "devices": devices, "sb3_crar": str(Path(sb3_crar.__file__).parent)}
+    if command["cmd"] == "time":
+        seconds, faults = {}, {}
+        for label, model in models.items():
+            before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            seconds[label] = _timed(partial(model.train, gradient_steps=command["k"], batch_size=BATCH_SIZE))
+            faults[label] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / command["k"]
+        return {"seconds": seconds, "page_faults": faults, "gemm_gflops": gemm_gflops(device=command.get("device", "cpu"))}
+    if command["cmd"] == "breakdown":
+        return {"breakdown": {label: breakdown(models[label], command["k"]) for label in command["labels"]}}
+    return None
+
+
+def worker_main() -> None:
+    """The worker loop: read one JSON command per line on stdin, answer on stdout after :data:`PROTOCOL`."""
     models: dict[str, Any] = {}
-
-    def reply(payload: dict[str, Any]) -> None:
-        print(PROTOCOL + json.dumps(payload), flush=True)
-
     for line in sys.stdin:
-        command = json.loads(line)
-        if command["cmd"] == "setup":
-            th.set_num_threads(command["threads"])
-            th.manual_seed(SEED)
-            np.random.seed(SEED)
-            flops: dict[str, float] = {}
-            skipped: dict[str, str] = {}
-            for raw in command["configs"]:
-                config = StepConfig(**raw)
-                try:
-                    model = build_model(config, command["buffer_fill"])
-                except TypeError as error:  # an option this tree does not have
-                    skipped[config.label] = str(error)
-                    continue
-                model.learn(command["buffer_fill"])
-                model.set_logger(configure(None, [""]))
-                with FlopCounterMode(display=False) as counter:
-                    model.train(gradient_steps=command["k"], batch_size=BATCH_SIZE)
-                flops[config.label] = counter.get_total_flops() / command["k"]
-                model.train(gradient_steps=command["warmup"], batch_size=BATCH_SIZE)
-                models[config.label] = model
-            reply({"flops": flops, "skipped": skipped, "sb3_crar": str(Path(sb3_crar.__file__).parent)})
-        elif command["cmd"] == "time":
-            seconds, faults = {}, {}
-            for label, model in models.items():
-                before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-                seconds[label] = _timed(partial(model.train, gradient_steps=command["k"], batch_size=BATCH_SIZE))
-                faults[label] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / command["k"]
-            reply({"seconds": seconds, "page_faults": faults, "gemm_gflops": gemm_gflops()})
-        elif command["cmd"] == "breakdown":
-            reply({"breakdown": {label: breakdown(models[label], command["k"]) for label in command["labels"]}})
-        elif command["cmd"] == "exit":
+        answer = handle_command(json.loads(line), models)
+        if answer is None:  # exit
             return
+        print(PROTOCOL + json.dumps(answer), flush=True)
 
 
 # -- in the parent --------------------------------------------------------------------------------------------------
@@ -405,6 +425,7 @@ def bench_gradient_steps(
     threads: int = 1,
     baseline: str | None = None,
     breakdown_steps: int = 0,
+    device: str = "cpu",
 ) -> dict[str, Any]:
     """
     Time ``train(gradient_steps=k)`` of every configuration, round-robin over configurations and trees.
@@ -417,6 +438,7 @@ def bench_gradient_steps(
     :param threads: torch threads of each worker
     :param baseline: a commit to compare with (None: this checkout only)
     :param breakdown_steps: if > 0, time the operators of this many steps of every CRAR row of this checkout
+    :param device: the models' device (SB3's ``device``); the GEMM rate is measured there too
     :return: the section of the results
     """
     configs = step_configs(separate_envs)
@@ -436,6 +458,7 @@ def bench_gradient_steps(
             "k": k,
             "warmup": warmup,
             "threads": threads,
+            "device": device,
         }
         ready = {name: worker.ask(setup) for name, worker in workers.items()}
         samples: dict[str, dict[str, list[float]]] = {name: {label: [] for label in ready[name]["flops"]} for name in workers}
@@ -443,7 +466,7 @@ def bench_gradient_steps(
         faults: dict[str, dict[str, list[float]]] = {name: {} for name in workers}
         for _ in range(rounds):
             for name, worker in workers.items():
-                answer = worker.ask({"cmd": "time", "k": k})
+                answer = worker.ask({"cmd": "time", "k": k, "device": device})
                 for label, seconds in answer["seconds"].items():
                     samples[name][label].append(1000.0 * seconds / k)
                     faults[name].setdefault(label, []).append(answer["page_faults"][label])
@@ -476,6 +499,7 @@ def bench_gradient_steps(
                 "latent": config.latent,
                 "loss_mode": config.loss_mode,
                 "options": config.options,
+                "device": ready["new"]["devices"][label],
                 "ms_per_step": ms,
                 "min_ms_per_step": min(samples["new"][label]),
                 "steps_per_s": 1000.0 / ms,
@@ -507,6 +531,7 @@ def bench_gradient_steps(
         "rounds": rounds,
         "separate_envs": list(separate_envs),
         "buffer_fill": buffer_fill,
+        "device": device,
         "baseline_commit": commit,
         "baseline_skipped": ready["baseline"]["skipped"] if "baseline" in ready else {},
         "gemm_gflops": gemm_rate,
@@ -530,15 +555,15 @@ def markdown_table(section: dict[str, Any]) -> list[str]:
     commit = section["baseline_commit"]
     lines = [
         f"Median over {section['rounds']} round-robin rounds of `train(gradient_steps={section['gradient_steps_per_call']})`,"
-        f" per gradient step, batch {section['batch_size']}; buffers filled with {section['buffer_fill']} random "
-        "transitions. Each source tree runs in a worker process of its own (`benchmarks.step`), the trees "
-        "interleaved round by round"
+        f" per gradient step, batch {section['batch_size']}, models on {section.get('device', 'cpu')}; buffers filled "
+        f"with {section['buffer_fill']} random transitions. Each source tree runs in a worker process of its own "
+        "(`benchmarks.step`), the trees interleaved round by round"
         + (f"; **baseline**: commit `{commit}` (its `sb3_crar/`, from `git archive`)." if commit else ".")
         + " Ratio to DQN: ratio of medians to SB3's DQN with the same encoder module (`CRARCnnEncoder`) and Q head, "
         "in the same worker (for the structured abstract state, whose heads differ, to the vector DQN). GFLOP: "
         "matrix products and convolutions of a step, forward and backward (`torch.utils.flop_counter`). Efficiency: "
-        "achieved GFLOP/s ÷ the same worker's 1-thread fp32 GEMM rate; page faults: minor faults of the worker per step "
-        "(`getrusage`), the cost of memory given back to the kernel and taken again "
+        "achieved GFLOP/s ÷ the same worker's fp32 GEMM rate on the models' device (1 thread on the CPU); page faults: "
+        "minor faults of the worker per step (`getrusage`), the cost of memory given back to the kernel and taken again "
         f"({GEMM_SIZE}×{GEMM_SIZE} matmul: "
         + ", ".join(f"{name} {rate:.0f} GFLOP/s" for name, rate in section["gemm_gflops"].items())
         + ").",
@@ -590,6 +615,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--baseline", help="a commit to compare with, e.g. ed6c3d9")
     parser.add_argument("--quick", action="store_true", help="a few rounds of single steps")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per worker (default 1)")
+    parser.add_argument("--device", default="cpu", choices=DEVICES, help="the models' device (default cpu)")
     parser.add_argument("--output", type=Path, help="also write the section as JSON here")
     args = parser.parse_args(argv)
     if args.worker:
@@ -599,7 +625,12 @@ def main(argv: list[str] | None = None) -> None:
         dict(buffer_fill=300, k=1, warmup=1, rounds=3) if args.quick else dict(buffer_fill=1000, k=10, warmup=20, rounds=10)
     )
     section = bench_gradient_steps(
-        **sizes, separate_envs=(), threads=args.threads, baseline=args.baseline, breakdown_steps=0 if args.quick else 10
+        **sizes,
+        separate_envs=(),
+        threads=args.threads,
+        baseline=args.baseline,
+        breakdown_steps=0 if args.quick else 10,
+        device=args.device,
     )
     section["command"] = shlex.join(["python", "-m", "benchmarks.step", *(sys.argv[1:] if argv is None else argv)])
     print("\n".join(markdown_table(section)))

@@ -64,11 +64,12 @@ def learn_steps_per_second(model: OffPolicyAlgorithm, budget: Budget) -> tuple[f
     return budget.learn_steps / wall, (wall - in_train[0]) / wall
 
 
-def bench_throughput(budget: Budget) -> dict[str, Any]:
+def bench_throughput(budget: Budget, device: str = "cpu") -> dict[str, Any]:
     """
     Environment steps per second of each environment, and ``learn()`` throughput of CRAR and DQN on Catcher.
 
     :param budget: sizes of the run
+    :param device: the models' device
     :return: the section of the results
     """
     env_rows = []
@@ -82,14 +83,17 @@ def bench_throughput(budget: Budget) -> dict[str, Any]:
         ("CRAR", "Catcher, latent_dim 3, planning_depth 1, loss_mode sum"),
         ("DQN", "Catcher, CRAR encoder + Q head, target_update_interval 1000"),
     ]:
-        model = build_model(StepConfig("CRAR/Catcher-v0", algo, "vector 3", "sum" if algo == "CRAR" else "-"), size, starts)
+        config = StepConfig("CRAR/Catcher-v0", algo, "vector 3", "sum" if algo == "CRAR" else "-")
+        model = build_model(config, size, starts, device=device)
         steps_per_s, outside = learn_steps_per_second(model, budget)
-        learn_rows.append({"algo": algo, "setting": setting, "steps_per_s": steps_per_s, "outside_train_fraction": outside})
+        row = {"algo": algo, "setting": setting, "device": str(model.device), "steps_per_s": steps_per_s}
+        learn_rows.append({**row, "outside_train_fraction": outside})
     return {
         "env_steps": budget.env_steps,
         "env_rounds": budget.env_rounds,
         "envs": env_rows,
         "learn": {
+            "device": device,
             "learning_starts": budget.learn_starts,
             "timed_steps": budget.learn_steps,
             "train_freq": 1,

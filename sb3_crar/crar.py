@@ -500,7 +500,7 @@ class CRAR(ResumableOffPolicyAlgorithm):
         self._directions = th.zeros(n_actions, k, device=self.device)
         self._has_direction = th.zeros(n_actions, device=self.device)
         for action, vector in self.interpretability_directions.items():
-            self._directions[int(action)] = th.as_tensor(vector, dtype=th.float32)
+            self._directions[int(action)] = th.as_tensor(vector, dtype=th.float32, device=self.device)
             self._has_direction[int(action)] = 1.0
 
     def _optimizer_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:

@@ -96,10 +96,12 @@ class EpisodeMemory:
     What an exploring agent has seen: the known abstract states (e.g. the dataset's, plus every state reached in the
     episode) and the transitions it really made, for :func:`novelty_plan`'s ``known`` and ``observed``.
 
-    :param known: the abstract states known before the episode, ``(K, *latent_shape)``
+    :param known: the abstract states known before the episode, ``(K, *latent_shape)``; every state added later is
+        moved to its device
     """
 
     def __init__(self, known: th.Tensor):
+        self.device = known.device
         self._known = [known]
         self._states: list[th.Tensor] = []
         self._actions: list[int] = []
@@ -111,7 +113,7 @@ class EpisodeMemory:
 
         :param x: abstract states ``(n, *latent_shape)``
         """
-        self._known.append(x)
+        self._known.append(x.to(self.device))
 
     def transition(self, x: th.Tensor, action: int, x_next: th.Tensor) -> None:
         """
@@ -121,9 +123,9 @@ class EpisodeMemory:
         :param action: the action
         :param x_next: the state it led to
         """
-        self._states.append(x)
+        self._states.append(x.to(self.device))
         self._actions.append(int(action))
-        self._next_states.append(x_next)
+        self._next_states.append(x_next.to(self.device))
 
     @property
     def known(self) -> th.Tensor:
@@ -137,8 +139,8 @@ class EpisodeMemory:
         """The transitions really made (None before the first)."""
         if not self._states:
             return None
-        device = self._states[0].device
-        return ObservedTransitions(th.cat(self._states), th.tensor(self._actions, device=device), th.cat(self._next_states))
+        actions = th.tensor(self._actions, device=self.device)
+        return ObservedTransitions(th.cat(self._states), actions, th.cat(self._next_states))
 
 
 def novelty_plan(

@@ -230,7 +230,8 @@ def plan(
     :param x: root abstract states, shape ``(batch, *latent_shape)``
     :param branching: actions expanded at each tree level (root first), from :func:`resolve_branching`
     :param model_based_only: random branches and a constant leaf value instead of Q
-    :param generator: random generator of the random branches (``model_based_only`` only)
+    :param generator: random generator of the random branches (``model_based_only`` only): a CPU generator, whatever
+        the model's device (the draws are made on the CPU, so that a seed gives the same branches on every device)
     :return: the chosen actions ``(batch,)`` and Q_plan^D ``(batch, n_actions)``; actions not expanded at the root
         get ``-inf``
     """

@@ -27,6 +27,9 @@ from typing import Any
 
 import crar_envs  # noqa: F401  (registers the CRAR/... environments)
 import optuna
+from optuna.storages import JournalStorage
+from optuna.storages.journal import JournalFileBackend
+from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import ALGOS
 
@@ -55,16 +58,15 @@ def default_config() -> Path | None:
     return Path(str(resource))
 
 
-def _study_defaults(trial: optuna.Trial, key: str) -> dict[str, Any]:
+def _study_defaults(study: optuna.Study | None, key: str) -> dict[str, Any]:
     """
     The dict hyperparameter ``key`` of the configuration, as the zoo stored it (``str(value)``) in the study's
     user attributes before the first trial; empty if missing or not a literal.
 
-    :param trial: the running trial
+    :param study: the study (None: no study)
     :param key: ``policy_kwargs`` or ``loss_weights``
     :return: a fresh dict
     """
-    study = getattr(trial, "study", None)
     try:
         value = ast.literal_eval(study.user_attrs.get(key, "{}")) if study is not None else {}
     except (ValueError, SyntaxError):
@@ -112,7 +114,8 @@ def sample_crar_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     :param additional_args: the zoo's extra information (unused)
     :return: keyword arguments for :class:`~sb3_crar.crar.CRAR`
     """
-    policy_kwargs = _study_defaults(trial, "policy_kwargs")
+    study = getattr(trial, "study", None)
+    policy_kwargs = _study_defaults(study, "policy_kwargs")
     params: dict[str, Any] = {
         "learning_rate": trial.suggest_float("learning_rate", 5e-5, 2e-3, log=True),
         "batch_size": trial.suggest_categorical("batch_size", [16, 32, 64, 128]),
@@ -127,14 +130,47 @@ def sample_crar_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     fixed = isinstance(extractor_kwargs, dict) and ("features_dim" in extractor_kwargs or "latent_dim" in extractor_kwargs)
     if policy_kwargs.get("latent_channels") is None and not fixed:
         params["latent_dim"] = trial.suggest_int("latent_dim", 2, 8)
-    return convert_crar_params(params, policy_kwargs, _study_defaults(trial, "loss_weights"))
+    return convert_crar_params(params, policy_kwargs, _study_defaults(study, "loss_weights"))
+
+
+def load_trial(
+    manager: Any, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True
+) -> dict[str, Any]:
+    """
+    The zoo's ``ExperimentManager.load_trial`` (what ``train --trial-id`` and ``--storage`` without a trial read), for
+    CRAR with the configuration kept: the zoo converts a trial's sampled parameters alone, and the ``policy_kwargs``
+    and ``loss_weights`` it gets then replace the configuration's whole dicts (a MiniGrid entry would lose its
+    ``features_extractor_kwargs``, so the final run would build another network than its trials). Here the sampled
+    entries update the configuration's, recorded in the study, as they did in the trial (:func:`sample_crar_params`).
+    Other algorithms and ``convert=False`` get the zoo's own.
+
+    :param manager: the zoo's ``ExperimentManager``
+    :param storage: the study's storage (a ``.log`` journal file or a database URL)
+    :param study_name: the study
+    :param trial_id: the trial's number (None: the best trial)
+    :param convert: whether to convert the parameters into the algorithm's arguments
+    :return: the algorithm's arguments (or the raw parameters when not converting)
+    """
+    if manager.algo != ALGO or not convert:
+        return _ZOO_LOAD_TRIAL(manager, storage, study_name, trial_id, convert)
+    params = _ZOO_LOAD_TRIAL(manager, storage, study_name, trial_id, convert=False)
+    backend = JournalStorage(JournalFileBackend(storage)) if storage.endswith(".log") else storage  # as the zoo opens it
+    study = optuna.load_study(storage=backend, study_name=study_name)
+    return convert_crar_params(params, _study_defaults(study, "policy_kwargs"), _study_defaults(study, "loss_weights"))
+
+
+#: The zoo's own ``ExperimentManager.load_trial``, which :func:`load_trial` calls (the original even when this module
+#: is imported again after :func:`register` replaced it).
+_ZOO_LOAD_TRIAL = getattr(ExperimentManager.load_trial, "zoo_load_trial", ExperimentManager.load_trial)
+load_trial.zoo_load_trial = _ZOO_LOAD_TRIAL  # type: ignore[attr-defined]
 
 
 def register() -> None:
-    """Add ``"crar"`` to the zoo's algorithms, samplers and converters (idempotent)."""
+    """Add ``"crar"`` to the zoo's algorithms, samplers and converters, and :func:`load_trial` to it (idempotent)."""
     ALGOS[ALGO] = CRAR
     HYPERPARAMS_SAMPLER[ALGO] = sample_crar_params
     HYPERPARAMS_CONVERTER[ALGO] = convert_crar_params
+    ExperimentManager.load_trial = load_trial  # type: ignore[method-assign, assignment]
 
 
 def _has_flag(flags: list[str], *names: str) -> bool:

@@ -1,7 +1,8 @@
 """
-What the tests share: one torch thread (the suite stays fast when the machine's 2 cores are shared), the tiny CRAR
-settings of the short training runs, ``make_crar`` (a CRAR model, MlpPolicy on CartPole unless told otherwise) and
-the helper that runs an example script.
+What the tests share: one torch thread (the suite stays fast when the machine's 2 cores are shared), full-fp32
+convolutions on CUDA (no TF32: the tests compare code paths to fp32 accuracy, as on the CPU), the tiny CRAR settings
+of the short training runs, ``make_crar`` (a CRAR model, MlpPolicy on CartPole unless told otherwise) and the helper
+that runs an example script.
 """
 
 import os
@@ -26,6 +27,9 @@ TINY_SETTINGS: dict[str, Any] = dict(buffer_size=400, learning_starts=270, batch
 
 def pytest_configure(config):
     th.set_num_threads(1)
+    # cuDNN convolutions default to TF32 on Ampere and later GPUs (about 1e-3 relative error): the equivalence tests
+    # (e.g. tests/test_step_equivalence.py, the optimised step against a plain reference) need fp32. No effect on a CPU.
+    th.backends.cudnn.allow_tf32 = False
 
 
 @pytest.fixture

@@ -1,17 +1,22 @@
 """
 The benchmark (``python -m benchmarks.bench``) runs in quick mode and writes a complete bench.json and bench.md, its
 sections run alone, and the layer table (``python -m benchmarks.layers``) covers the trunk: slow tests (5 s to a
-minute each), which ``pytest -m slow`` runs. The operator timer's check is fast.
+minute each), which ``pytest -m slow`` runs. The operator timer's check, and the check that ``--device`` reaches
+every model (a tiny run of every section, in this process), are fast.
 """
 
 import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch as th
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from benchmarks import bench, planning, step
+from benchmarks.helpers import Budget
 from benchmarks.step import OP_GROUPS, OperatorTimer, op_group
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,6 +37,8 @@ def test_quick_benchmark_writes_every_section(tmp_path):
             "--quick",
             "--baseline",
             "HEAD",
+            "--device",
+            "cpu",
             "--output-dir",
             str(tmp_path),
         ],
@@ -45,6 +52,7 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     for section in SECTIONS:
         assert section in results, section
     assert results["meta"]["quick"] and results["meta"]["threads"] == 1
+    assert results["meta"]["device"] == "cpu" and results["meta"]["torch_device"] == "cpu"
 
     steps = results["gradient_step"]["rows"]
     assert {(r["algo"], r["env"]) for r in steps} >= {("DQN", "CRAR/Catcher-v0"), ("CRAR", "CRAR/KeyMaze-v0")}
@@ -53,6 +61,7 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     assert any(r["options"] == {"stop_gradient_next": True} for r in steps)
     assert results["gradient_step"]["baseline_commit"]
     for row in steps:
+        assert row["device"] == "cpu"
         assert _positive(row["ms_per_step"]) and _positive(row["steps_per_s"])
         assert row["ratio_to_dqn"] is None if row["algo"] == "DQN" else _positive(row["ratio_to_dqn"])
         assert 0 < row["efficiency"] < 1 and _positive(row["gflop_per_step"])
@@ -163,3 +172,83 @@ def test_operator_timer_times_forward_and_backward_operators():
     assert op_group("convolution_backward") == "convolution backward" and op_group("convolution") == "convolution forward"
     assert op_group("_foreach_addcdiv_") == "optimizer and clipping" and op_group("t") == "views (no data moved)"
     assert op_group("mse_loss") == "other" and {op_group(name) for name in timer.seconds} <= groups | {"other"}
+
+
+#: A run of every section in seconds: one gradient step per configuration, a handful of environment steps (and, set in
+#: the test, planning at depths 0 and 1 of one observation).
+TINY_BUDGET = Budget(
+    buffer_fill=40,
+    step_warmup=1,
+    step_k=1,
+    step_rounds=1,
+    separate_envs=(),
+    plan_repeats=1,
+    plan_min_time_s=0.0,
+    measure_predict=False,
+    recursive_repeats=1,
+    recursive_max_obs=1,
+    env_steps=20,
+    env_rounds=1,
+    learn_starts=40,
+    learn_steps=5,
+    buffer_transitions=100,
+)
+
+
+class InProcessWorker:
+    """The gradient-step section's worker (:class:`benchmarks.step.Worker`) in this process, on this checkout."""
+
+    def __init__(self, name: str, tree: Path | None):
+        self.models: dict[str, Any] = {}
+
+    def ask(self, command: dict[str, Any]) -> dict[str, Any]:
+        answer = step.handle_command(json.loads(json.dumps(command)), self.models)  # the command as the worker reads it
+        assert answer is not None
+        return answer
+
+    def close(self) -> None:
+        pass
+
+
+def test_device_flag_reaches_every_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """
+    ``--device`` reaches every model the quick benchmark builds, CRAR and DQN, in every section, and the results
+    record it. On the CPU whatever the machine: with CUDA hidden, ``auto`` (what every constructor must receive, not
+    the default ``cpu``) is the CPU.
+    """
+    built: list[tuple[str, Any]] = []
+    init = OffPolicyAlgorithm.__init__
+
+    def recording_init(self: OffPolicyAlgorithm, *args: Any, **kwargs: Any) -> None:
+        built.append((type(self).__name__, kwargs.get("device")))
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(th.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(OffPolicyAlgorithm, "__init__", recording_init)
+    monkeypatch.setattr(step, "Worker", InProcessWorker)
+    monkeypatch.setattr(bench, "QUICK", TINY_BUDGET)
+    monkeypatch.setattr(planning, "PLANNING_DEPTHS", [0, 1])
+    monkeypatch.setattr(planning, "PLANNING_BATCHES", [1])
+    monkeypatch.setattr(planning, "PLANNING_ROUNDS", 1)
+    results = bench.main(["--quick", "--device", "auto", "--output-dir", str(tmp_path)])
+
+    assert {name for name, _ in built} == {"CRAR", "DQN"} and len(built) >= 10
+    assert all(device == "auto" for _, device in built), built
+    assert results["meta"]["device"] == "auto" and results["meta"]["torch_device"] == "cpu"
+    assert results["gradient_step"]["device"] == "auto"
+    devices = [row["device"] for row in results["gradient_step"]["rows"] + results["planning"]["rows"]]
+    devices += [row["device"] for row in results["throughput"]["learn"]["rows"]]
+    devices += [results["guard"]["device"], results["memory"]["crar_optimize_memory_usage"]["device"]]
+    assert devices and set(devices) == {"cpu"}
+    assert "device: cpu" in (tmp_path / "bench.md").read_text()
+    assert json.loads((tmp_path / "bench.json").read_text())["meta"]["device"] == "auto"
+
+
+def test_device_cuda_is_refused_without_cuda(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(th.cuda, "is_available", lambda: False)
+    with pytest.raises(SystemExit):
+        bench.main(["--quick", "--device", "cuda", "--output-dir", str(tmp_path)])
+    assert "--device cuda: no CUDA device" in capsys.readouterr().err
+    assert not (tmp_path / "bench.json").exists()

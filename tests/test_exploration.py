@@ -94,7 +94,7 @@ def test_depth_must_be_a_positive_integer(depth):
 
 def test_plans_with_a_crar_policy():
     model = CRAR("CnnPolicy", "CRAR/SimpleMaze-v0", policy_kwargs=dict(latent_dim=2), buffer_size=10, seed=0)
-    obs = th.as_tensor(model.get_env().reset())
+    obs = th.as_tensor(model.get_env().reset(), device=model.device)
     with th.no_grad():
         x = model.policy.encode(obs)
     actions, scores = novelty_plan(model.policy, x, x, depth=2)
@@ -128,5 +128,7 @@ def test_blocked_move_is_not_repeated_once_observed():
     assert scores[0, 3].item() == 0.0 and actions.item() != 3
     # Deeper sequences starting with "up" continue from the real (unchanged) state: no better than the others.
     actions, scores = novelty_plan(model, x, memory.known, depth=3, observed=memory.observed)
-    assert scores[0, 3].item() <= scores[0].max().item()
+    _, two_moves = novelty_plan(model, x, memory.known, depth=2, observed=memory.observed)
+    assert scores[0, 3].item() == pytest.approx(two_moves[0].max().item())  # up, then the best two moves from x
+    assert scores[0, 3].item() < scores[0].max().item() and actions.item() != 3
     assert memory.known.shape[0] == known.shape[0] + 1 and memory.observed.states.shape == (1, 2)

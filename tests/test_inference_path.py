@@ -56,7 +56,7 @@ def test_crar_target_networks_follow_their_refresh(make_crar):
     model = make_crar("CnnPolicy", "CRAR/Catcher-v0", buffer_size=300, learning_starts=130, target_update_interval=10, seed=0)
     model.learn(150)  # 20 gradient steps, 2 refreshes
     policy = model.policy
-    x = th.randn(6, policy.latent_dim)
+    x = th.randn(6, policy.latent_dim, device=policy.device)
     with th.no_grad():
         # tau = 1: right after a refresh the target Q network equals the online one (the last step refreshed it)
         assert model._n_updates % 10 == 0
@@ -67,8 +67,8 @@ def test_fused_model_step_matches_the_heads_through_training_and_loading(tmp_pat
     model = make_crar(policy_kwargs=dict(latent_dim=4), buffer_size=200, learning_starts=50, seed=0)
     policy = model.policy
     assert isinstance(policy._fused_model_step, FusedModelStep)
-    x = th.randn(10, 4)
-    actions = th.tensor([0, 1] * 5)
+    x = th.randn(10, 4, device=policy.device)
+    actions = th.tensor([0, 1] * 5, device=policy.device)
 
     def check():
         with th.no_grad():
@@ -95,7 +95,8 @@ def test_fused_model_step_only_where_it_applies(make_crar):
     assert structured.policy._fused_model_step is None
     uneven = make_crar(policy_kwargs=dict(net_arch=dict(reward=[8], discount=[8, 8])), buffer_size=10, seed=0)
     assert uneven.policy._fused_model_step is None
-    x, actions = th.randn(3, uneven.policy.latent_dim), th.tensor([0, 1, 0])
+    device = uneven.policy.device
+    x, actions = th.randn(3, uneven.policy.latent_dim, device=device), th.tensor([0, 1, 0], device=device)
     with th.no_grad():
         for got, expected in zip(
             uneven.policy.model_step(x, actions), unfused_model_step(uneven.policy, x, actions), strict=True
@@ -110,7 +111,7 @@ def test_planning_is_deterministic_and_matches_the_modules(depth, make_crar):
 
     model = make_crar(policy_kwargs=dict(latent_dim=3), buffer_size=10, seed=0)
     policy = model.policy
-    x = th.randn(5, 3)
+    x = th.randn(5, 3, device=policy.device)
     branching = resolve_branching(None, depth, policy.n_actions)
     with th.no_grad():
         first = plan(policy, x, branching)[1]
@@ -133,7 +134,7 @@ def test_predict_in_inference_mode_interleaves_with_training_and_plain_planning(
     for _ in range(3):
         actions, _ = model.predict(obs, deterministic=True)
         with th.no_grad():
-            x = policy.encode(th.as_tensor(obs))
+            x = policy.encode(th.as_tensor(obs, device=policy.device))
             planned_actions, q_plan = plan(policy, x, branching)  # outside inference mode, on the cache predict built
             th.testing.assert_close(q_plan, reference_plan(policy, x, branching)[1], rtol=1e-5, atol=1e-5)
         assert actions.tolist() == planned_actions.tolist()

@@ -87,7 +87,7 @@ def test_loaded_dataset_gives_the_same_training(tmp_path, make_crar):
     for agent in (model, other):
         set_random_seed(1)
         agent.learn_offline(25)
-        results.append(th.cat([p.detach().flatten() for p in agent.policy.parameters()]).numpy())
+        results.append(th.cat([p.detach().flatten() for p in agent.policy.parameters()]).cpu().numpy())
     np.testing.assert_array_equal(results[0], results[1])
 
 

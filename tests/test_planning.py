@@ -102,10 +102,10 @@ def test_policy_predict_uses_the_planner(make_crar):
     model = make_crar(env=env, planning_depth=2, seed=0)
     obs = np.stack([env.observation_space.sample() for _ in range(4)])
     with th.no_grad():
-        x = model.policy.encode(th.as_tensor(obs))
+        x = model.policy.encode(th.as_tensor(obs, device=model.device))
         expected, _ = reference_plan(model.policy, x, resolve_branching(None, 2, 2))
     actions, _ = model.predict(obs, deterministic=True)
-    np.testing.assert_array_equal(actions, expected.numpy())
+    np.testing.assert_array_equal(actions, expected.cpu().numpy())
 
 
 def test_pure_model_based_planner_never_uses_q():
@@ -164,11 +164,82 @@ def test_fused_model_step_equals_the_three_heads(policy_kwargs):
     from sb3_crar import CRAR
 
     policy = CRAR("CnnPolicy", "CRAR/KeyMaze-v0", buffer_size=10, seed=0, policy_kwargs=policy_kwargs).policy
-    obs = th.randint(0, 256, (5, 1, 48, 48), dtype=th.uint8)
-    actions = th.tensor([0, 1, 2, 3, 1])
+    obs = th.randint(0, 256, (5, 1, 48, 48), dtype=th.uint8, device=policy.device)
+    actions = th.tensor([0, 1, 2, 3, 1], device=policy.device)
     with th.no_grad():
         x = policy.encode(obs)
         reward, discount, x_next = policy.model_step(x, actions)
         th.testing.assert_close(reward, policy.reward(x, actions))
         th.testing.assert_close(discount, policy.discount(x, actions))
         th.testing.assert_close(x_next, policy.next_state(x, actions))
+
+
+class HandModel:
+    """
+    A model whose functions are simple enough to plan with by hand: a scalar abstract state, three actions moving it
+    by a - 1 (-1, 0, +1), reward ρ(x, a) = x + a - 1 (the new position), discount g = 0.5, and Q(x, ·) = (0, 2, 1)
+    whatever x, so that Q ranks the actions 1, 2, 0 while the reward ranks them 2, 1, 0.
+    """
+
+    n_actions = 3
+
+    def q_values(self, x: th.Tensor) -> th.Tensor:
+        return th.tensor([0.0, 2.0, 1.0], device=x.device).expand(x.shape[0], 3)
+
+    def next_state(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return x + (actions.to(x.dtype) - 1.0)[:, None]
+
+    def reward(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return x[:, 0] + actions.to(x.dtype) - 1.0
+
+    def discount(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return th.full((x.shape[0],), 0.5, device=x.device)
+
+
+# Worked out by hand from the paper's equations (section "Planning"), with u = a - 1 and b actions expanded below the
+# root. A*(x) always holds action 1 (the best by Q), so V_0 = max_{A*} Q = 2 and
+#   Q̂^1(x, a) = (x + u) + 0.5 · 2                              = x + a
+#   Q̂^2(x, a) = (x + u) + 0.5 · max_{a' ∈ A*} (x + u + a')      = 1.5 (x + u) + 0.5 c,  c = 1 (b = 1: A* = {1}), 2 (b = 2)
+#   Q̂^3(x, a) = (x + u) + 0.5 · max_{a' ∈ A*} Q̂^2(x + u, a')    = 1.75 (x + u) + 0.25 (b = 1), + 1.25 (b = 2)
+# and Q_plan^D = Σ_{d=0..D} Q̂^d with Q̂^0 = (0, 2, 1). At x = 0 and x = 2:
+HAND_Q_PLAN = {
+    # branching: ([Q_plan at x = 0], [Q_plan at x = 2])
+    (3, 1): ([-1.0, 3.5, 5.0], [4.0, 8.5, 10.0]),  # D = 2, b = 1
+    (3, 2): ([-0.5, 4.0, 5.5], [4.5, 9.0, 10.5]),  # D = 2, b = 2
+    (3, 1, 1): ([-2.5, 3.75, 7.0], [6.0, 12.25, 15.5]),  # D = 3, b = 1
+    (3, 2, 2): ([-1.0, 5.25, 8.5], [7.5, 13.75, 17.0]),  # D = 3, b = 2
+    # only the best action by Q expanded at the root: the others get -inf; D = 2, b = 1 below
+    (1, 1): ([-np.inf, 3.5, -np.inf], [-np.inf, 8.5, -np.inf]),
+}
+
+
+@pytest.mark.parametrize("branching", list(HAND_Q_PLAN))
+def test_q_plan_of_a_model_worked_out_by_hand(branching):
+    x = th.tensor([[0.0], [2.0]])
+    actions, q_plan = plan(HandModel(), x, list(branching))
+    np.testing.assert_allclose(q_plan.numpy(), np.array(HAND_Q_PLAN[branching]), rtol=0, atol=1e-6)
+    # greedy on Q acts 1; planning acts 2 (the reward's choice) wherever it expands it
+    expected = 1 if branching[0] == 1 else 2
+    assert actions.tolist() == [expected, expected]
+    assert plan(HandModel(), x, [])[0].tolist() == [1, 1]
+
+
+def test_resolve_branching_by_hand():
+    # None: all actions at the root and 2 below; an int b: all at the root and b below; a list: as given
+    assert resolve_branching(None, 3, 3) == [3, 2, 2] and resolve_branching(None, 3, 1) == [1, 1, 1]
+    assert resolve_branching(1, 3, 3) == [3, 1, 1] and resolve_branching(2, 2, 3) == [3, 2]
+    assert resolve_branching([1, 1, 3], 2, 3) == [1, 1] and resolve_branching(2, 0, 3) == []
+    assert tree_size([3, 2, 2]) == 1 + 3 + 6 + 12 and tree_size([]) == 1
+
+
+@pytest.mark.parametrize("branching", [[3, 2, 2, 2, 2, 2], [3, 1, 1, 1, 1, 1], [2, 2, 1, 2, 1, 2]])
+def test_depth_6_matches_the_recursive_reference(branching):
+    model = RandomModel(latent_dim=2, n_actions=3, seed=7)
+    x = th.randn(3, 2, generator=th.Generator().manual_seed(6)) * 2
+    with th.no_grad():
+        actions, q_plan = plan(model, x, branching)
+        expected_actions, expected_q = reference_plan(model, x, branching)
+    np.testing.assert_array_equal(actions.numpy(), expected_actions.numpy())
+    np.testing.assert_allclose(q_plan.numpy(), expected_q.numpy(), rtol=1e-5, atol=1e-5)
+    _, hand_q = reference_plan(HandModel(), th.tensor([[0.0]]), [3, 2, 2])
+    np.testing.assert_allclose(hand_q.numpy()[0], HAND_Q_PLAN[(3, 2, 2)][0], atol=1e-6)  # the reference agrees too

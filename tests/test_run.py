@@ -105,7 +105,7 @@ def test_same_seed_same_numbers(make_crar):
     def run(seed: int) -> tuple[np.ndarray, float]:
         model = make_crar("CnnPolicy", "CRAR/Catcher-v0", planning_depth=1, seed=seed, tiny=True)
         model.learn(300)
-        params = th.cat([p.detach().flatten() for p in model.policy.parameters()]).numpy()
+        params = th.cat([p.detach().flatten() for p in model.policy.parameters()]).cpu().numpy()
         return params, model.logger.name_to_value["train/loss"]
 
     params_a, loss_a = run(3)
@@ -119,3 +119,33 @@ def test_device_auto(make_crar):
     expected = "cuda" if th.cuda.is_available() else "cpu"
     assert model.device.type == expected
     assert next(model.policy.parameters()).device.type == expected
+
+
+def test_identity_env_reaches_sb3s_reward_threshold():
+    """
+    A learning check on SB3's IdentityEnv (reward 1 when the action repeats the observation, 100 steps an episode):
+    the threshold SB3's and sb3-contrib's identity tests hold DQN-style algorithms to, 90 of 100, after 1500 steps.
+    A uniformly random policy scores 25 on average; the untrained model scores below the threshold.
+    """
+    from stable_baselines3.common.envs import IdentityEnv
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from sb3_crar import CRAR
+
+    env = IdentityEnv(4)
+    model = CRAR(
+        "MlpPolicy",
+        env,
+        learning_rate=1e-3,
+        gamma=0.4,
+        learning_starts=0,
+        batch_size=256,
+        train_freq=2,
+        target_update_interval=10,
+        policy_kwargs=dict(net_arch=[32]),
+        seed=0,
+    )
+    untrained, _ = evaluate_policy(model, env, n_eval_episodes=20, warn=False)
+    model.learn(1500)
+    trained, _ = evaluate_policy(model, env, n_eval_episodes=20, warn=False)
+    assert float(untrained) < 90 <= float(trained)

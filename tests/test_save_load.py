@@ -2,7 +2,9 @@
 Save and load: parameters, planned predictions, settings, continued training, the replay buffer, and SB3's
 conventions as sb3-contrib's ``tests/test_save_load.py`` checks them for QR-DQN (``get_parameters``/``set_parameters``
 and their errors, ``load`` with an environment then learning, ``save(exclude=..., include=...)``, the policy saved and
-loaded alone) on CRAR with an SB3 user's policy_kwargs (``net_arch`` a list, ``features_dim``).
+loaded alone) on CRAR with an SB3 user's policy_kwargs (``net_arch`` a list, ``features_dim``). As there, the saved
+model (built on the default device, "auto": CUDA where there is one) is loaded on each device, "auto", "cpu" and "cuda"
+(skipped without CUDA), and the parameters are compared on the CPU.
 """
 
 from collections import OrderedDict
@@ -14,6 +16,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import get_device
 
 from sb3_crar import CRAR
 from sb3_crar.planning import PlanningSettings
@@ -24,6 +27,8 @@ SB3_TINY = dict(buffer_size=250, learning_starts=100, batch_size=8, target_updat
 SB3_KWARGS = dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=8))
 CASES = [("MlpPolicy", "CartPole-v1", MlpPolicy), ("CnnPolicy", "CRAR/Catcher-v0", CnnPolicy)]
 IDS = ["MlpPolicy-CartPole", "CnnPolicy-Catcher"]
+#: The devices a saved model is loaded on, as in sb3-contrib's tests; "cuda" only where there is a CUDA device.
+DEVICES = ["auto", "cpu", pytest.param("cuda", marks=pytest.mark.skipif(not th.cuda.is_available(), reason="no CUDA device"))]
 
 
 def rand_like(tensor: th.Tensor) -> th.Tensor:
@@ -75,12 +80,12 @@ def test_save_load_gives_the_same_model(tmp_path, policy, env_id, policy_kwargs,
     assert loaded.loss_weights["successive_pairs"] == 1.0 and loaded.lr_decay_factor == 0.9
     assert loaded.policy.latent_shape == model.policy.latent_shape
     for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
-        assert th.equal(a, b), name
+        assert th.equal(a.cpu(), b.cpu()), name
     loaded_actions, _ = loaded.predict(obs, deterministic=True)
     np.testing.assert_array_equal(actions, loaded_actions)
     with th.no_grad():
-        x = model.policy.encode(th.as_tensor(obs))
-        np.testing.assert_allclose(loaded.policy.encode(th.as_tensor(obs)).numpy(), x.numpy())
+        x = model.policy.encode(th.as_tensor(obs, device=model.device)).cpu()
+        np.testing.assert_allclose(loaded.policy.encode(th.as_tensor(obs, device=loaded.device)).cpu().numpy(), x.numpy())
 
 
 def test_training_continues_after_load(tmp_path, make_crar):
@@ -171,8 +176,9 @@ def test_planning_settings_live_in_the_policy_and_are_saved_once(tmp_path):
 
 
 # -- SB3's conventions, as sb3-contrib checks them ------------------------------------------------------------------
+@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("policy, env_id, _", CASES, ids=IDS)
-def test_get_set_parameters_then_save_load_and_learn(tmp_path, policy, env_id, _, sb3_model):
+def test_get_set_parameters_then_save_load_and_learn(tmp_path, policy, env_id, _, device, sb3_model):
     model = sb3_model(policy, env_id)
     model.learn(110)  # 10 gradient steps
     obs = observations(model)
@@ -206,11 +212,14 @@ def test_get_set_parameters_then_save_load_and_learn(tmp_path, policy, env_id, _
     model.save(tmp_path / "crar.zip")
     env = model.get_env()
     del model
-    loaded = CRAR.load(tmp_path / "crar.zip", env=env, device="cpu")
-    assert loaded.device.type == loaded.policy.device.type == "cpu"
+    loaded = CRAR.load(tmp_path / "crar.zip", env=env, device=device)
+    expected = get_device(device).type
+    assert loaded.device.type == loaded.policy.device.type == expected
     assert loaded.policy_kwargs["net_arch"] == [8] and loaded.policy_kwargs["features_extractor_kwargs"] == {"features_dim": 8}
+    loaded_params = loaded.get_parameters()["policy"]
     for key, value in params["policy"].items():
-        assert th.equal(value, loaded.get_parameters()["policy"][key]), key
+        assert loaded_params[key].device.type == expected, key
+        assert th.equal(value.cpu(), loaded_params[key].cpu()), key
     loaded_actions, _ = loaded.predict(obs, deterministic=True)
     np.testing.assert_array_equal(actions, loaded_actions)
     loaded.learn(110)  # learning goes on with the loaded model
@@ -230,8 +239,9 @@ def test_exclude_include_saved_params(tmp_path, policy, env_id, _, sb3_model):
     assert model.verbose == 2
 
 
+@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("policy, env_id, policy_class", CASES, ids=IDS)
-def test_save_load_policy(tmp_path, policy, env_id, policy_class, sb3_model):
+def test_save_load_policy(tmp_path, policy, env_id, policy_class, device, sb3_model):
     model = sb3_model(policy, env_id)
     model.learn(110)  # 10 gradient steps
     obs = observations(model)
@@ -244,9 +254,13 @@ def test_save_load_policy(tmp_path, policy, env_id, policy_class, sb3_model):
 
     trained.save(tmp_path / "policy.pkl")
     del trained, model
-    loaded = policy_class.load(tmp_path / "policy.pkl")
+    loaded = policy_class.load(tmp_path / "policy.pkl", device=device)
     assert type(loaded) is policy_class and loaded.planning_depth == 1 and loaded.latent_shape == (8,)
+    expected = get_device(device).type
+    assert loaded.device.type == expected
+    loaded_params = loaded.state_dict()
     for key, value in params.items():
-        assert th.equal(value, loaded.state_dict()[key]), key
+        assert loaded_params[key].device.type == expected, key
+        assert th.equal(value.cpu(), loaded_params[key].cpu()), key
     loaded_actions, _ = loaded.predict(obs, deterministic=True)
     np.testing.assert_array_equal(actions, loaded_actions)

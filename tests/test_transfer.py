@@ -119,7 +119,8 @@ def test_fit_encoder_reduces_the_mse_and_trains_only_the_encoder(pairs):
     assert result["gradient_steps"] == 30 * 3
     assert result["train_mse_after"] < 0.5 * result["train_mse_before"]
     with th.no_grad():
-        mse = float(((policy.encode(th.as_tensor(observations[:30])) - th.as_tensor(targets[:30])) ** 2).mean())
+        x = policy.encode(th.as_tensor(observations[:30], device=policy.device))
+        mse = float(((x - th.as_tensor(targets[:30], device=policy.device)) ** 2).mean())
     assert mse == pytest.approx(result["train_mse_after"], rel=1e-4)
     assert any(not th.equal(a, b) for a, b in zip(encoder_before, policy.encoder.parameters(), strict=True))
     for name, module in [

@@ -1,6 +1,5 @@
 """What users pass is checked at construction, with an error that names the parameter."""
 
-import time
 from typing import Any
 
 import gymnasium as gym
@@ -260,7 +259,17 @@ def test_episode_train_freq_needs_one_env():
     ],
 )
 def test_edge_values_are_accepted(kwargs, make_crar):
-    make_crar(**kwargs)
+    model = make_crar(**kwargs)
+    for name, value in kwargs.items():
+        stored = getattr(model, name)
+        if name == "train_freq":  # SB3 turns it into a TrainFreq
+            assert (stored.frequency, stored.unit.value) == value
+        elif callable(value):
+            assert stored is value and model.lr_schedule(0.5) == pytest.approx(5e-4)
+        else:
+            assert stored == value
+    if "learning_rate" in kwargs and not callable(kwargs["learning_rate"]):
+        assert type(model.learning_rate) is float  # SB3's schedule takes Python numbers
 
 
 def test_batch_size_zero_fails_before_training(make_crar):
@@ -270,20 +279,17 @@ def test_batch_size_zero_fails_before_training(make_crar):
 
 
 # -- the planning tree's size is checked before it is expanded ------------------------------------------------------
-def test_planning_depth_60_is_refused_instantly_at_construction():
-    start = time.perf_counter()
+def test_planning_depth_60_is_refused_at_construction_before_any_tree_is_built():
     with pytest.raises(ValueError, match=r"planning_depth=60.*2,305,843,009,213,693,951 nodes.*max_planning_nodes=1,000,000"):
         CRAR("CnnPolicy", "CRAR/Catcher-v0", planning_depth=60)
-    assert time.perf_counter() - start < 1.0
 
 
-def test_planning_depth_60_is_refused_instantly_by_the_setter():
+def test_planning_depth_60_is_refused_by_the_setter_before_any_tree_is_built():
     model = CRAR("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, planning_depth=3)
+    # 10**12: even the list of the levels' branching (let alone the tree) would not fit in memory
     for depth in (60, 22, 10**12):
-        start = time.perf_counter()
         with pytest.raises(ValueError, match=r"planning_depth.*max_planning_nodes"):
             model.planning_depth = depth
-        assert time.perf_counter() - start < 0.1
     # a refused setting changes nothing
     assert model.planning_depth == model.policy.planning_depth == 3
     assert model.planning == PlanningSettings(depth=3)

@@ -221,3 +221,36 @@ def test_two_workers_share_one_journal_file_study(tmp_path):
     assert len(study.trials) == 2 and sorted(t.number for t in study.trials) == [0, 1]
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
     assert all("loss_weight_successive_pairs" in t.params for t in study.trials)
+
+
+def test_train_with_a_trial_keeps_the_configuration_the_trial_ran_with(tmp_path):
+    """``train --trial-id``: the sampled entries update the configuration's ``policy_kwargs`` and ``loss_weights``."""
+    from types import SimpleNamespace
+
+    from optuna.distributions import FloatDistribution, IntDistribution
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    zoo.register()
+    storage = str(tmp_path / "study.log")
+    study = optuna.create_study(
+        study_name="s", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
+    )
+    configuration = {"latent_dim": 3, "features_extractor_kwargs": {"convs": "nature"}}
+    study.set_user_attr("policy_kwargs", str(configuration))  # as the zoo records the configuration
+    study.set_user_attr("loss_weights", str({"ball": 0.5}))
+    params = {"learning_rate": 1e-3, "latent_dim": 5, "loss_weight_successive_pairs": 0.3}
+    distributions = {
+        "learning_rate": FloatDistribution(1e-5, 1e-2, log=True),
+        "latent_dim": IntDistribution(2, 8),
+        "loss_weight_successive_pairs": FloatDistribution(0.01, 1.0, log=True),
+    }
+    study.add_trial(optuna.trial.create_trial(params=params, distributions=distributions, value=1.0))
+    loaded = ExperimentManager.load_trial(SimpleNamespace(algo="crar"), storage, "s", trial_id=0)
+    assert loaded == {
+        "learning_rate": 1e-3,
+        "policy_kwargs": {"latent_dim": 5, "features_extractor_kwargs": {"convs": "nature"}},
+        "loss_weights": {"ball": 0.5, "successive_pairs": 0.3},
+    }
+    # the raw parameters, and another algorithm's trials, as the zoo gives them
+    assert ExperimentManager.load_trial(SimpleNamespace(algo="crar"), storage, "s", 0, convert=False) == params
+    assert ExperimentManager.load_trial(SimpleNamespace(algo="dqn"), storage, "s", 0, convert=False) == params

@@ -226,7 +226,8 @@ def test_two_workers_share_one_postgresql_study_and_train_uses_a_trial(postgres_
     )
     assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     assert "Loading from Optuna study" in proc.stdout
-    expected = zoo.convert_crar_params(trial.params)
+    # the trial's sampled values over the configuration's policy_kwargs, as the trial ran (sb3_crar.zoo.load_trial)
+    expected = zoo.convert_crar_params(trial.params, {"latent_dim": 4})
     run = train_folder / "crar" / "CartPole-v1_1"
     # the zoo's record of the run: the hyperparameters it used (config.yml) and the command line (args.yml)
     config = dict(yaml.unsafe_load((run / "CartPole-v1" / "config.yml").read_text()))
