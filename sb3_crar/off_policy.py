@@ -173,14 +173,14 @@ class ResumableOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.env = env if env is not None else _NoEnvironment()  # type: ignore[assignment]
         try:
             name = tb_log_name or type(self).__name__
-            total, callback = self._setup_learn(gradient_steps, callback, reset_num_timesteps, name, progress_bar)
+            total_timesteps, callback = self._setup_learn(gradient_steps, callback, reset_num_timesteps, name, progress_bar)
         finally:
             self.env = env
         callback.on_training_start(locals(), globals())
-        while self.num_timesteps < total:
+        while self.num_timesteps < total_timesteps:
             self.num_timesteps += 1
             self._mark_rollout_start()  # nothing is left undone when a callback saves the model
-            self._update_current_progress_remaining(self.num_timesteps, total)
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             self.train(1, self.batch_size)
             callback.update_locals(locals())
             if not callback.on_step():

@@ -5,6 +5,7 @@ minute each), which ``pytest -m slow`` runs. The operator timer's check, and the
 every model (a tiny run of every section, in this process), are fast.
 """
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -16,7 +17,6 @@ import torch as th
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from benchmarks import bench, planning, step
-from benchmarks.helpers import Budget
 from benchmarks.step import OP_GROUPS, OperatorTimer, op_group
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -176,22 +176,10 @@ def test_operator_timer_times_forward_and_backward_operators():
 
 #: A run of every section in seconds: one gradient step per configuration, a handful of environment steps (and, set in
 #: the test, planning at depths 0 and 1 of one observation).
-TINY_BUDGET = Budget(
-    buffer_fill=40,
-    step_warmup=1,
-    step_k=1,
-    step_rounds=1,
-    separate_envs=(),
-    plan_repeats=1,
-    plan_min_time_s=0.0,
-    measure_predict=False,
-    recursive_repeats=1,
-    recursive_max_obs=1,
-    env_steps=20,
-    env_rounds=1,
-    learn_starts=40,
-    learn_steps=5,
-    buffer_transitions=100,
+TINY_BUDGET = dataclasses.replace(
+    bench.QUICK,
+    **dict(buffer_fill=40, step_rounds=1, separate_envs=(), plan_min_time_s=0.0, env_steps=20, env_rounds=1),
+    **dict(learn_starts=40, learn_steps=5, buffer_transitions=100),
 )
 
 

@@ -1,4 +1,7 @@
-"""An SB3 user's own networks: ``net_arch`` as for DQN, any ``BaseFeaturesExtractor`` as the encoder, ``features_dim``."""
+"""
+An SB3 user's own networks: ``net_arch`` as for DQN, any ``BaseFeaturesExtractor`` as the encoder, ``features_dim``;
+images already scaled (``normalize_images=False``), another optimizer, the decoder.
+"""
 
 from collections.abc import Callable
 from pathlib import Path
@@ -7,12 +10,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from crar_envs import CatcherEnv
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, NatureCNN
 from torch import nn
 
-from sb3_crar import CRAR
+from sb3_crar import CRAR, losses
 from sb3_crar.networks import DEFAULT_NET_ARCH, CRARCnnEncoder, CRARMlpEncoder, parse_net_arch
+from sb3_crar.offline import collect_random_transitions
 
 TINY = dict(buffer_size=300, learning_starts=250, batch_size=8, target_update_interval=20)
 
@@ -172,20 +177,13 @@ def test_any_sb3_extractor_is_the_encoder(make_crar):
 
 
 def test_structured_abstract_state_with_a_custom_extractor(make_crar):
-    with pytest.raises(ValueError, match=r"latent_channels: .*exposes latent_shape.*NatureCNN has latent_shape=None"):
-        make_crar(
-            "CnnPolicy",
-            "CRAR/Catcher-v0",
-            buffer_size=10,
-            policy_kwargs=dict(features_extractor_class=NatureCNN, latent_channels=3),
-        )
-    with pytest.raises(ValueError, match=r"latent_channels: .*\(3, h, w\).*TinyMapEncoder has latent_shape=\(2, 9, 9\)"):
-        make_crar(
-            "CnnPolicy",
-            "CRAR/Catcher-v0",
-            buffer_size=10,
-            policy_kwargs=dict(features_extractor_class=TinyMapEncoder, latent_channels=3),
-        )
+    for extractor, message in (
+        (NatureCNN, r"latent_channels: .*exposes latent_shape.*NatureCNN has latent_shape=None"),
+        (TinyMapEncoder, r"latent_channels: .*\(3, h, w\).*TinyMapEncoder has latent_shape=\(2, 9, 9\)"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            policy_kwargs = dict(features_extractor_class=extractor, latent_channels=3)
+            make_crar("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, policy_kwargs=policy_kwargs)
     model = make_crar(
         "CnnPolicy",
         "CRAR/Catcher-v0",
@@ -263,3 +261,108 @@ def test_crar_encoder_rescales_to_minus_one_one(make_crar: Callable[..., CRAR]) 
     model.predict(np.full(model.observation_space.shape, 255, np.uint8), deterministic=True)
     model.predict(np.zeros(model.observation_space.shape, np.uint8), deterministic=True)
     assert min(seen) == -1.0 and max(seen) == 1.0
+
+
+# -- normalize_images, the optimizer, the decoder ----------------------------------------------------------------------
+class ScaledImages(gym.ObservationWrapper):
+    """The catcher's images divided by 255: float32 in [0, 1], as after a user's own scaling."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.observation_space = spaces.Box(0.0, 1.0, (1, 36, 36), np.float32)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return observation.astype(np.float32) / 255.0
+
+
+def test_images_already_scaled_reach_the_encoder_unscaled(make_crar: Callable[..., CRAR]) -> None:
+    """
+    ``normalize_images=False``: images in [0, 1] reach the encoder as they are, so the abstract state of a scaled image
+    is the one the default policy gives the uint8 image (the same weights).
+    """
+    scaled = make_crar(
+        "CnnPolicy",
+        ScaledImages(gym.make("CRAR/Catcher-v0")),
+        policy_kwargs=dict(normalize_images=False),
+        seed=0,
+        **TINY,
+    )
+    default = make_crar("CnnPolicy", "CRAR/Catcher-v0", buffer_size=10, seed=1)
+    scaled.policy.load_state_dict(default.policy.state_dict())
+    observations, _ = CatcherEnv().enumerate_states()
+    images = observations[::10]
+    seen: list[th.Tensor] = []
+    scaled.policy.encoder.register_forward_pre_hook(lambda _, args: seen.append(args[0]))
+    with th.no_grad():
+        x_scaled = scaled.policy.encode(th.as_tensor(images.astype(np.float32) / 255.0))
+        x_default = default.policy.encode(th.as_tensor(images))
+        x_unnormalised = scaled.policy.encode(th.as_tensor(images.astype(np.float32)))  # 0-255 values, not divided
+    th.testing.assert_close(seen[0], th.as_tensor(images.astype(np.float32) / 255.0), rtol=0, atol=0)
+    th.testing.assert_close(x_scaled, x_default)
+    assert not th.allclose(x_unnormalised, x_default, atol=1e-3)
+    scaled.learn(260)  # 10 gradient steps on the scaled images
+    assert scaled._n_updates == 10 and th.equal(seen[-1], seen[-1].clamp(0.0, 1.0)) and float(seen[-1].max()) == 1.0
+
+
+@pytest.mark.parametrize("loss_mode", ["sum", "separate"])
+def test_optimizer_class_and_kwargs(loss_mode: str, tmp_path: Path, make_crar: Callable[..., CRAR]) -> None:
+    """A user's optimizer and its settings: the policy's optimizer and, in ``loss_mode="separate"``, every term's."""
+    policy_kwargs = dict(optimizer_class=th.optim.Adam, optimizer_kwargs=dict(eps=1e-6, betas=(0.8, 0.9)))
+    model = make_crar(policy_kwargs=policy_kwargs, loss_mode=loss_mode, learning_rate=2e-3, seed=0, tiny=True)
+    optimizers = [model.policy.optimizer, *model.term_optimizers.values()]
+    assert len(optimizers) == (1 if loss_mode == "sum" else 1 + len(model._active_terms()))
+    for optimizer in optimizers:
+        assert type(optimizer) is th.optim.Adam
+        group = optimizer.param_groups[0]
+        assert group["eps"] == 1e-6 and group["betas"] == (0.8, 0.9)
+    if loss_mode == "separate":
+        assert model.term_optimizers["successive_pairs"].param_groups[0]["lr"] == pytest.approx(0.2 * 2e-3)
+    model.learn(300)
+    trained = model.term_optimizers.values() if loss_mode == "separate" else [model.policy.optimizer]
+    for optimizer in trained:
+        assert all("exp_avg" in state for state in optimizer.state.values()) and optimizer.state  # Adam's moments
+    model.save(tmp_path / "crar.zip")
+    loaded = CRAR.load(tmp_path / "crar.zip")
+    assert type(loaded.policy.optimizer) is th.optim.Adam and loaded.policy.optimizer.param_groups[0]["eps"] == 1e-6
+    assert set(loaded.term_optimizers) == set(model.term_optimizers)  # none in "sum" mode
+    for optimizer in loaded.term_optimizers.values():
+        assert type(optimizer) is th.optim.Adam and optimizer.param_groups[0]["eps"] == 1e-6
+
+
+@pytest.mark.parametrize("policy, env_id", [("MlpPolicy", "CartPole-v1"), ("CnnPolicy", "CRAR/Catcher-v0")])
+def test_decoder_gives_observations_and_learns_to_reconstruct(
+    policy: str, env_id: str, make_crar: Callable[..., CRAR]
+) -> None:
+    """
+    ``policy_kwargs=dict(decoder=True)``: a decoder d(x) to the observation's shape, trained by L_reconstruction. After
+    100 gradient steps the reconstruction loss of the 300 observations is, as a share of its initial value (seeds 0 and
+    1): 0.070 and 0.073 (MlpPolicy), 0.612 and 0.634 (CnnPolicy), against 0.96-1.05 with the reconstruction weight at 0;
+    the threshold, 0.8, lies between.
+    """
+    without = make_crar(policy, env_id, buffer_size=10)
+    assert without.policy.decoder_net is None
+    with pytest.raises(ValueError, match="decoder"):
+        without.policy.decode(th.zeros(1, 3))
+    model = make_crar(
+        policy, env_id, policy_kwargs=dict(decoder=True), loss_weights={"reconstruction": 1.0}, seed=0, buffer_size=300
+    )
+    assert model.policy.decoder_net is not None
+    decoder_params = {id(p) for p in model.policy.decoder_net.parameters()}
+    assert decoder_params <= {id(p) for group in model.policy.optimizer.param_groups for p in group["params"]}
+    collect_random_transitions(model, 300)
+    assert model.replay_buffer is not None
+    observations = model.replay_buffer.observations[:300, 0]
+    batch = th.as_tensor(observations)
+
+    def reconstruction_loss() -> float:
+        with th.no_grad():
+            decoded = model.policy.decode(model.policy.encode(batch))
+            assert decoded.shape == batch.shape
+            return float(losses.reconstruction_loss(decoded, model.policy.preprocess(batch)))
+
+    before = reconstruction_loss()
+    model.learn_offline(100)
+    assert reconstruction_loss() < 0.8 * before
+    # decoder=True alone builds the decoder, which the loss weights leave untrained
+    untrained = make_crar(policy, env_id, policy_kwargs=dict(decoder=True), buffer_size=10)
+    assert untrained.policy.decoder_net is not None and "reconstruction" not in untrained._active_terms()

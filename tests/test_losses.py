@@ -160,3 +160,24 @@ def test_reconstruction_weight_builds_a_decoder_and_trains_it(tmp_path, make_cra
     assert loaded.policy.decoder_net is not None
     for p, q in zip(model.policy.decoder_net.parameters(), loaded.policy.decoder_net.parameters(), strict=True):
         assert th.equal(p, q)
+
+
+def test_interpretability_loss_normalises_both_vectors_and_adds_eps():
+    """cos(u, v) = u·v / (‖u‖‖v‖ + ε), with non-unit directions and the default ε = 1e-6, in float64."""
+    tau = th.tensor([[3.0, 4.0, 9.0], [1e-3, 0.0, 0.0], [1.0, 1.0, 1.0]], dtype=th.float64)
+    actions = th.tensor([0, 1, 2])
+    directions = th.tensor([[0.0, 2.0], [1e-3, 0.0], [5.0, 5.0]], dtype=th.float64)
+    has_direction = th.tensor([1.0, 1.0, 0.0])
+    # sample 0: 8 / (5 · 2 + ε); sample 1: 1e-6 / (1e-6 + 1e-6) = 0.5; sample 2: its action has no direction
+    expected = -(8.0 / (10.0 + 1e-6) + 0.5) / 2
+    assert losses.interpretability_loss(tau, actions, directions, has_direction).item() == pytest.approx(expected, rel=1e-12)
+    value = losses.interpretability_loss(tau, actions, directions, has_direction, eps=0.0).item()
+    assert value == pytest.approx(-(0.8 + 1.0) / 2, rel=1e-12)
+
+
+def test_interpretability_loss_without_any_direction_is_zero_with_a_gradient():
+    tau = th.tensor([[1.0, 2.0], [3.0, 4.0]], requires_grad=True)
+    value = losses.interpretability_loss(tau, th.tensor([0, 0]), th.ones(2, 2), th.tensor([0.0, 1.0]))
+    assert value.item() == 0.0
+    value.backward()  # a graph, so that the summed loss still backpropagates
+    assert tau.grad is not None and th.equal(tau.grad, th.zeros(2, 2))

@@ -139,3 +139,11 @@ def test_rejecting_everything_fails(monkeypatch, maze_model):
     monkeypatch.setattr(offline, "MAX_CONSECUTIVE_REJECTIONS", 20)
     with pytest.raises(RuntimeError, match="accept"):
         collect_random_transitions(maze_model(), 10, accept=lambda info: False)
+
+
+def test_learn_offline_with_a_progress_bar(make_crar: Callable[..., CRAR], capsys: pytest.CaptureFixture[str]) -> None:
+    model = make_crar(**KWARGS)
+    collect_random_transitions(model, 50)
+    model.learn_offline(20, progress_bar=True)
+    assert model._n_updates == model.num_timesteps == 20
+    assert "20/20" in "".join(capsys.readouterr())  # the bar counts gradient steps, to the end

@@ -93,11 +93,19 @@ def test_training_continues_after_load(tmp_path, make_crar):
     model.learn(300)
     model.save(tmp_path / "crar.zip")
     loaded = CRAR.load(tmp_path / "crar.zip", env=model.get_env())
+    # the optimizer state came back (RMSprop's running averages, one per parameter), before any new step
+    saved_state = model.policy.optimizer.state_dict()["state"]
+    loaded_state = deepcopy(loaded.policy.optimizer.state_dict()["state"])
+    assert len(saved_state) == len(list(model.policy.online_parameters())) and set(loaded_state) == set(saved_state)
+    for index, state in saved_state.items():
+        for key, value in state.items():
+            assert th.equal(th.as_tensor(value).cpu(), th.as_tensor(loaded_state[index][key]).cpu()), (index, key)
     before = [p.detach().clone() for p in loaded.policy.online_parameters()]
     loaded.learn(30, reset_num_timesteps=False)  # 30 more gradient steps
     assert loaded._n_updates > model._n_updates
     assert any(not th.equal(a, b) for a, b in zip(before, loaded.policy.online_parameters(), strict=True))
-    assert loaded.policy.optimizer.state  # the optimizer state came back and keeps going
+    # and it keeps going from there
+    assert not th.equal(loaded.policy.optimizer.state_dict()["state"][0]["square_avg"], loaded_state[0]["square_avg"])
 
 
 def test_interpretability_directions_survive_save_and_load(tmp_path, make_crar):

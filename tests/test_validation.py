@@ -1,5 +1,6 @@
 """What users pass is checked at construction, with an error that names the parameter."""
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -341,3 +342,33 @@ def test_predict_checks_the_tree_before_expanding_it(make_crar):
     object.__setattr__(model.policy.planning, "max_nodes", 10)  # bypasses every check: predict() still refuses
     with pytest.raises(ValueError, match=r"planning_depth=4.*31 nodes.*max_planning_nodes=10"):
         model.predict(np.zeros(4, np.float32), deterministic=True)
+
+
+def test_set_planning_checks_the_changes_together(make_crar: Callable[..., CRAR]) -> None:
+    """
+    ``set_planning`` changes several settings at once and checks the result, not each step: a deeper tree and a higher
+    node limit (refused one by one in that order), and two changes each fine alone but refused together (nothing
+    changes then). On CartPole (2 actions) depth D expands 2^(D+1) - 1 nodes.
+    """
+    model = make_crar(buffer_size=10, planning_depth=1, max_planning_nodes=3)
+    with pytest.raises(ValueError, match=r"planning_depth=6.*max_planning_nodes=3"):
+        model.planning_depth = 6  # the deeper tree first: over the old limit
+    assert model.planning == PlanningSettings(depth=1, max_nodes=3)
+    model.set_planning(planning_depth=6, max_planning_nodes=127)
+    assert model.planning == model.policy.planning == PlanningSettings(depth=6, max_nodes=127)
+    # field names too, three at once: 1 + 2 + 2 + 2 nodes
+    model.set_planning(depth=3, branching=[2, 1, 1], max_nodes=7)
+    assert model.policy.planning == PlanningSettings(depth=3, branching=[2, 1, 1], max_nodes=7)
+    action, _ = model.predict(np.zeros(4, np.float32), deterministic=True)
+    assert action.shape == ()
+    model.set_planning(planning_depth=1, planning_branching=None, max_planning_nodes=127)
+    # depth 6 alone fits 127 nodes, a limit of 3 alone fits depth 1; together they are refused, and nothing changes
+    model.planning_depth = 6
+    model.planning_depth = 1
+    model.max_planning_nodes = 3
+    model.max_planning_nodes = 127
+    with pytest.raises(ValueError, match=r"planning_depth=6.*max_planning_nodes=3"):
+        model.set_planning(planning_depth=6, max_planning_nodes=3)
+    with pytest.raises(TypeError, match="bogus"):
+        model.set_planning(planning_depth=2, bogus=1)
+    assert model.planning == model.policy.planning == PlanningSettings(depth=1, max_nodes=127)

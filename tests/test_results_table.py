@@ -1,0 +1,1019 @@
+"""
+One source for every number (issue #31): the README's Results table and the summary tables of docs/results.md
+against the committed result files under ``results/``.
+
+For each README row (found by the prefix of its first cell) the mapping below lists where each number of its "ours"
+cell comes from: a file, a path into its JSON and the format the README prints it in (digits, the "[low, high]"
+interval, the minus sign). The test builds each number's text from the file, finds it in the cell and removes it;
+after the numbers and the row's allowed phrases (labels and settings that are no result, e.g. "D = 1") are removed,
+no digit may be left, so a number the mapping does not account for fails as a wrong one does. The seeds cell is the
+count of seeds in the files (CRAR / baselines; "one seed" for single runs) and the length cell the run length in
+steps and as a share of the paper's. The docs tables are mapped cell by cell, in the same way.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+RESULTS_DOC = ROOT / "docs" / "results.md"
+
+#: The minus sign the README and the docs write (U+2212); some cells write ASCII "-", their entries say so.
+MINUS = "−"
+HYPHEN = "-"
+CELL_SEPARATOR = re.compile(r"(?<!\\)\|")
+
+#: The paper's training lengths (François-Lavet et al., 2019), in the steps the README's length column counts: the
+#: catcher's 50k environment steps, the simple maze's and the exploration run's 100k gradient steps, the key maze's
+#: 250 epochs of 2000 gradient steps.
+PAPER_STEPS = {"catcher": 50_000, "simple_maze": 100_000, "key_maze": 250 * 2000, "exploration": 100_000}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# reading the result files and writing their numbers as the tables do
+
+
+@functools.cache
+def load(file: str) -> Any:
+    """The JSON of ``file`` (a path from the repository's root), read once."""
+    return json.loads((ROOT / file).read_text(encoding="utf-8"))
+
+
+def lookup(file: str, path: str) -> Any:
+    """
+    The value at ``path`` in ``file``'s JSON: "a/b/0/c" walks keys, and list indices as integers; in a list, a step
+    "key=value" picks the one element whose ``key`` is ``value`` (e.g. "rows/label=DQN Catcher-v0").
+    """
+    value = load(file)
+    for key in path.split("/"):
+        if isinstance(value, list) and "=" in key:
+            name, wanted = key.split("=", 1)
+            matches = [element for element in value if str(element.get(name)) == wanted]
+            assert len(matches) == 1, f"{file}: {len(matches)} elements of {path!r} with {name} = {wanted!r}"
+            value = matches[0]
+        else:
+            value = value[int(key)] if isinstance(value, list) else value[key]
+    return value
+
+
+def written(value: float, fmt: str, minus: str = MINUS) -> str:
+    """
+    ``value`` as the tables write it: ``fmt`` is a format spec (".3f", "d"), or "k" (steps in thousands: 12500 ->
+    "12.5k") or "%" (a fraction as a percentage: 0.1 -> "10 %"); negative numbers with ``minus``.
+    """
+    if fmt == "k":
+        text = f"{value / 1000:g}k"
+    elif fmt == "%":
+        text = f"{value * 100:g} %"
+    else:
+        text = format(value, fmt)
+    return text.replace("-", minus)
+
+
+class Source:
+    """Where one number of a cell comes from; ``text()`` is that number as the cell must print it."""
+
+    def text(self) -> str:
+        raise NotImplementedError
+
+    def where(self) -> str:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Num(Source):
+    """The number at ``path`` of ``file``, formatted with ``fmt``; with ``ci``, followed by " [low, high]" from that
+    path; the whole put into ``template`` (its "{}"), which can hold the label the number goes with."""
+
+    file: str
+    path: str
+    fmt: str = ".3f"
+    ci: str | None = None
+    minus: str = MINUS
+    template: str = "{}"
+
+    def text(self) -> str:
+        text = written(lookup(self.file, self.path), self.fmt, self.minus)
+        if self.ci is not None:
+            low, high = lookup(self.file, self.ci)
+            text += f" [{written(low, self.fmt, self.minus)}, {written(high, self.fmt, self.minus)}]"
+        return self.template.format(text)
+
+    def where(self) -> str:
+        return f"{self.file}: {self.path}" + (f" and {self.ci}" if self.ci else "")
+
+
+@dataclass(frozen=True)
+class PerSeed(Source):
+    """The per-seed list at ``path``, each value formatted with ``fmt``, joined with " / ", or "<value> in each"
+    where all are equal and ``in_each`` is set."""
+
+    file: str
+    path: str
+    fmt: str = ".3f"
+    minus: str = MINUS
+    in_each: bool = False
+
+    def text(self) -> str:
+        values = [written(value, self.fmt, self.minus) for value in lookup(self.file, self.path)]
+        if self.in_each and len(set(values)) == 1:
+            return f"{values[0]} in each"
+        return " / ".join(values)
+
+    def where(self) -> str:
+        return f"{self.file}: {self.path} (per seed)"
+
+
+@dataclass(frozen=True)
+class Derived(Source):
+    """A number the files hold only in parts (e.g. a count over the seeds' run files): ``compute`` writes it."""
+
+    description: str
+    compute: Callable[[], str] = field(compare=False)
+
+    def text(self) -> str:
+        return self.compute()
+
+    def where(self) -> str:
+        return self.description
+
+
+def mean(file: str, base: str, fmt: str = ".3f", minus: str = MINUS, template: str = "{}") -> Num:
+    """The mean over seeds at ``base`` with its 95 % interval (``base/mean``, ``base/mean_ci``)."""
+    return Num(file, f"{base}/mean", fmt, f"{base}/mean_ci", minus, template)
+
+
+def iqm(file: str, base: str, fmt: str = ".2f", minus: str = MINUS, template: str = "{}") -> Num:
+    """The interquartile mean over seeds at ``base`` with its 95 % interval (``base/iqm``, ``base/iqm_ci``)."""
+    return Num(file, f"{base}/iqm", fmt, f"{base}/iqm_ci", minus, template)
+
+
+def seed_count(file: str, path: str) -> int:
+    """How many seeds ``path`` of ``file`` lists: the length of a list of seeds, 1 for a single run's ``seed``."""
+    seeds = lookup(file, path)
+    return len(seeds) if isinstance(seeds, list) else 1
+
+
+@dataclass(frozen=True)
+class Seeds(Source):
+    """The seed count of ``path`` (``listed``: with the seeds, "5 (0, 1, 2, 3, 4)")."""
+
+    file: str
+    path: str
+    listed: bool = False
+
+    def text(self) -> str:
+        count = str(seed_count(self.file, self.path))
+        if self.listed:
+            count += " (" + ", ".join(str(seed) for seed in lookup(self.file, self.path)) + ")"
+        return count
+
+    def where(self) -> str:
+        return f"{self.file}: {self.path} (seeds)"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the result files
+
+CATCHER = "results/catcher.json"
+CATCHER_15K = "results/catcher_15k/summary.json"
+MAZE_QUICK = "results/simple_maze_quick_summary/summary.json"
+MAZE_INTERPRETABILITY = "results/simple_maze_quick_interpretability/summary.json"
+MAZE_100K = "results/simple_maze_100k_summary/summary.json"
+KEY_MAZE_50K = "results/key_maze_50k/summary.json"
+TRANSFER = "results/transfer/summary.json"
+EXPLORATION = "results/exploration/summary.json"
+EXPLORATION_RUN = "results/exploration/runs/crar_seed0.json"
+EXPLORATION_100K = "results/exploration_100k/summary.json"
+EXPLORATION_100K_RUN = "results/exploration_100k/runs/crar_seed0.json"
+EMPTY_5X5 = "results/minigrid/Empty-5x5/summary.json"
+EMPTY_8X8 = "results/minigrid/Empty-8x8/summary.json"
+DOORKEY_5X5 = "results/minigrid/DoorKey-5x5/summary.json"
+STOPGRAD_CATCHER = "results/stop_gradient/catcher_15k_stopgrad.json"
+DEFAULT_CATCHER = "results/stop_gradient/catcher_15k.json"
+STOPGRAD_MAZE = "results/stop_gradient/simple_maze_quick_stopgrad/results.json"
+DEFAULT_MAZE = "results/stop_gradient/simple_maze_quick/results.json"
+MAZE_SEED0 = "results/simple_maze_quick/results.json"
+KEY_MAZE_14K = "results/key_maze/summary.json"
+BENCH = "benchmarks/results/bench.json"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the numbers that the files hold only in parts
+
+
+def catcher_runs() -> list[Any]:
+    """The per-seed run files of the catcher's 5-seed set, in the summary's order."""
+    return [load(f"results/catcher_15k/runs/{run['file']}") for run in load(CATCHER_15K)["runs"]]
+
+
+def catch_rate_held() -> str:
+    """ "<rate> in every seed from <step> steps on": the greedy catch rate that every seed ends on, and the first
+    evaluation from which every seed scores it at every evaluation."""
+    histories = [[entry["catch_rate_d0"] for entry in run["history"]] for run in catcher_runs()]
+    steps = [entry["timestep"] for entry in catcher_runs()[0]["history"]]
+    final = {history[-1] for history in histories}
+    assert len(final) == 1, f"the seeds end on different catch rates: {final}"
+    rate = final.pop()
+    first = min(i for i in range(len(steps)) if all(value == rate for h in histories for value in h[i:]))
+    return f"{written(rate, '.3f')} in every seed from {written(steps[first], 'k')} steps on"
+
+
+def losses_fallen(template: str) -> str:
+    """ "<k> of <n>" in ``template``: the loss terms (not the weighted total, ``loss``) whose mean over the last
+    logged intervals is below that of the first, the same k in every seed of the catcher's 5-seed set."""
+    counts = set()
+    for run in catcher_runs():
+        terms = {name: ends for name, ends in run["losses"].items() if name != "loss"}
+        counts.add((sum(ends["last"] < ends["first"] for ends in terms.values()), len(terms)))
+    assert len(counts) == 1, f"the seeds differ in the count of fallen loss terms: {counts}"
+    fallen, terms_count = counts.pop()
+    return template.format(f"{fallen} of {terms_count}")
+
+
+def minigrid_solved() -> str:
+    """ "solved in <a> and <b> seeds of <n>": the seeds of CRAR and of DQN on Empty-8x8 whose final return is above 0."""
+    algos = load(EMPTY_8X8)["algos"]
+    solved = [sum(value > 0 for value in algos[algo]["final_return"]["values"]) for algo in ("crar", "dqn")]
+    seeds = {len(algos[algo]["final_return"]["values"]) for algo in ("crar", "dqn")}
+    assert len(seeds) == 1, f"CRAR and DQN have different seed counts: {seeds}"
+    return f"solved in {solved[0]} and {solved[1]} seeds of {seeds.pop()}"
+
+
+def evaluations(values: list[float], steps: list[int], style: str) -> str:
+    """One run's returns at the evaluations: "all 0", every value (``style`` "list": "0, 0.955"), or ``style``
+    "from": "<return> from <step> on" where the return is 0 up to that evaluation and the same from there on."""
+    if not any(values):
+        return "all 0"
+    if style == "list":
+        return ", ".join(f"{round(value, 3):g}" for value in values)
+    first = next(i for i, value in enumerate(values) if value)
+    assert len(set(values[first:])) == 1, f"the returns change after the first success: {values}"
+    return f"{written(values[first], '.3f')} from {written(steps[first], 'k')} on"
+
+
+def minigrid_evaluations(summary: str, algos: tuple[str, ...], style: str) -> str:
+    """The MiniGrid runs' returns at the evaluations, per seed (joined with " / "), from the run files of ``algos``;
+    "all 0 in every seed" where no run ever scored."""
+    env_id, listed = load(summary)["env_id"], load(summary)["algos"]
+    histories = [
+        (algo, load(f"results/minigrid/runs/{env_id}/{algo}_seed{seed}.json")["history"])
+        for algo in algos
+        for seed in listed[algo]["seeds"]
+    ]
+    runs = [[entry[algo] for entry in history] for algo, history in histories]
+    if not any(value for run in runs for value in run):
+        return "all 0 in every seed"
+    steps = [[entry["timesteps"] for entry in history] for _, history in histories]
+    return " / ".join(evaluations(run, run_steps, style) for run, run_steps in zip(runs, steps, strict=True))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the README's Results table
+
+
+@dataclass(frozen=True)
+class Length:
+    """The length cell: the run's steps (one count, or the phases' counts joined with " + ") and their share of the
+    paper's ``paper`` steps (``None``: "not in the paper")."""
+
+    steps: tuple[Num, ...]
+    paper: int | None
+
+    def text(self) -> str:
+        counts = " + ".join(step.text() for step in self.steps)
+        if self.paper is None:
+            return f"{counts} steps (not in the paper)"
+        shares = [round(100 * lookup(step.file, step.path) / self.paper, 1) for step in self.steps]
+        return f"{counts} steps (" + " + ".join(f"{share:g} %" for share in shares) + ")"
+
+
+@dataclass(frozen=True)
+class Row:
+    """A README row: the sources of its "ours" cell, the phrases with digits there that are no result, the files'
+    seed lists (CRAR first, then the baselines), its length, and the statistic its intervals are of."""
+
+    ours: tuple[Source, ...]
+    seeds: tuple[tuple[str, str], ...]
+    length: Length
+    statistic: str  # "mean", "iqm" or "one run" (no interval)
+    allowed: tuple[str, ...] = ()
+
+
+def maze_quick(variant: str, measure: str, fmt: str = ".3f") -> Num:
+    return mean(MAZE_QUICK, f"variants/{variant}/{measure}", fmt)
+
+
+def maze_100k(variant: str, measure: str, fmt: str = ".3f") -> Num:
+    return Num(MAZE_100K, f"variants/{variant}/{measure}/mean", fmt)
+
+
+def key_maze(policy: str, measure: str, minus: str = MINUS, template: str = "{}") -> Num:
+    return iqm(KEY_MAZE_50K, f"policies/{policy}/{measure}", minus=minus, template=template)
+
+
+def exploration(file: str, policy: str, measure: str) -> Num:
+    return mean(file, f"policies/{policy}/{measure}", ".2f")
+
+
+def exploration_row(summary: str, run: str) -> tuple[Source, ...]:
+    """Fig. 7's cell: top cells in 20 and in 100 steps, the planner against the random walk, and with 10 % random
+    actions; the episode length and epsilon from a run file."""
+    return (
+        exploration(summary, "novelty", "top_cells_20"),
+        exploration(summary, "random", "top_cells_20"),
+        exploration(summary, "novelty", "top_cells_mean"),
+        exploration(summary, "random", "top_cells_mean"),
+        exploration(summary, "novelty_epsilon", "top_cells_mean"),
+        Num(run, "explore_steps", "d", template="in {} steps"),
+        Num(run, "epsilon", "%", template="with {} random actions"),
+    )
+
+
+def minigrid(file: str, algo: str, template: str = "{}") -> Num:
+    return mean(file, f"algos/{algo}/final_return", template=template)
+
+
+MAZE_QUICK_LENGTH = Length((Num(MAZE_QUICK, "gradient_steps", "d"),), PAPER_STEPS["simple_maze"])
+MAZE_100K_LENGTH = Length((Num(MAZE_100K, "gradient_steps", "k"),), PAPER_STEPS["simple_maze"])
+CATCHER_15K_LENGTH = Length((Num(CATCHER_15K, "timesteps", "k"),), PAPER_STEPS["catcher"])
+KEY_MAZE_LENGTH = Length((Num(KEY_MAZE_50K, "settings/gradient_steps", "k"),), PAPER_STEPS["key_maze"])
+KEY_MAZE_SEEDS = ((KEY_MAZE_50K, "policies/crar_D1/seeds"), (KEY_MAZE_50K, "policies/ddqn/seeds"))
+
+#: README row label prefix -> the row's sources.
+README_ROWS: dict[str, Row] = {
+    "Catcher: the greedy policy catches the ball": Row(
+        ours=(
+            Num(CATCHER, "catch_rate_d0"),
+            Num(CATCHER, "catch_rate_d1", template="D = 1: {}"),
+            Num(CATCHER, "eval_episodes", "d", template="{} episodes"),
+        ),
+        seeds=((CATCHER, "seed"),),
+        length=Length((Num(CATCHER, "timesteps", "k"),), PAPER_STEPS["catcher"]),
+        statistic="one run",
+    ),
+    "Catcher, the same over seeds": Row(
+        ours=(
+            mean(CATCHER_15K, "measures/catch_rate_d0"),
+            Num(CATCHER_15K, "measures/catch_rate_d1/mean", template="D = 1: {}"),
+            Derived("results/catcher_15k/runs/*.json: history/*/catch_rate_d0", catch_rate_held),
+        ),
+        seeds=((CATCHER_15K, "seeds"),),
+        length=CATCHER_15K_LENGTH,
+        statistic="mean",
+    ),
+    "Fig. 5: all losses fall together": Row(
+        ours=(
+            Derived(
+                "results/catcher_15k/runs/*.json: losses/*/first and last",
+                functools.partial(losses_fallen, "{} terms fall in every seed"),
+            ),
+            mean(CATCHER_15K, "measures/total_loss_ratio"),
+        ),
+        seeds=((CATCHER_15K, "seeds"),),
+        length=CATCHER_15K_LENGTH,
+        statistic="mean",
+    ),
+    "Fig. 6: the 3-D abstract state": Row(
+        ours=(
+            mean(CATCHER_15K, "measures/nn_r2_ball_row", template="ball row {}"),
+            mean(CATCHER_15K, "measures/nn_r2_ball_side", template="ball side {}"),
+            mean(CATCHER_15K, "measures/nn_r2_paddle_col", template="paddle column {}"),
+            mean(CATCHER_15K, "measures/nn_r2_paddle_distance", template="paddle distance to the ball's column {}"),
+        ),
+        seeds=((CATCHER_15K, "seeds"),),
+        length=CATCHER_15K_LENGTH,
+        statistic="mean",
+        allowed=("5-nearest-neighbour",),
+    ),
+    "Fig. 4a: the 2-D abstract state": Row(
+        ours=(maze_quick("crar", "trustworthiness"),),
+        seeds=((MAZE_QUICK, "variants/crar/seeds"),),
+        length=MAZE_QUICK_LENGTH,
+        statistic="mean",
+    ),
+    "Fig. 4a, at the paper's length": Row(
+        ours=(
+            maze_100k("crar", "trustworthiness"),
+            maze_100k("crar", "transition_accuracy"),
+            maze_100k("crar", "spread"),
+        ),
+        seeds=((MAZE_100K, "variants/crar/seeds"),),
+        length=MAZE_100K_LENGTH,
+        statistic="one run",
+    ),
+    "Appendix ablation: without L_d": Row(
+        ours=(maze_quick("no_Ld", "trustworthiness"), maze_quick("no_Ld", "spread", ".4f")),
+        seeds=((MAZE_QUICK, "variants/no_Ld/seeds"),),
+        length=MAZE_QUICK_LENGTH,
+        statistic="mean",
+    ),
+    "… without L_d, at the paper's length": Row(
+        ours=(
+            maze_100k("no_Ld", "trustworthiness"),
+            maze_100k("no_Ld", "transition_accuracy"),
+            maze_100k("no_Ld", "spread", ".4f"),
+        ),
+        seeds=((MAZE_100K, "variants/no_Ld/seeds"),),
+        length=MAZE_100K_LENGTH,
+        statistic="one run",
+    ),
+    "Appendix ablation: an auto-encoder": Row(
+        ours=(maze_quick("autoencoder", "trustworthiness"), maze_quick("autoencoder", "spread", ".4f")),
+        seeds=((MAZE_QUICK, "variants/autoencoder/seeds"),),
+        length=MAZE_QUICK_LENGTH,
+        statistic="mean",
+    ),
+    "… the auto-encoder, at the paper's length": Row(
+        ours=(
+            maze_100k("autoencoder", "trustworthiness"),
+            maze_100k("autoencoder", "transition_accuracy"),
+            maze_100k("autoencoder", "spread", ".4f"),
+        ),
+        seeds=((MAZE_100K, "variants/autoencoder/seeds"),),
+        length=MAZE_100K_LENGTH,
+        statistic="one run",
+    ),
+    "Fig. 4b: with L_interpr": Row(
+        ours=(
+            mean(MAZE_INTERPRETABILITY, "variants/interpretability/direction_cosine"),
+            mean(MAZE_INTERPRETABILITY, "variants/crar/direction_cosine", template="vs {} without L_interpr"),
+        ),
+        seeds=((MAZE_INTERPRETABILITY, "variants/interpretability/seeds"),),
+        length=Length((Num(MAZE_INTERPRETABILITY, "gradient_steps", "d"),), PAPER_STEPS["simple_maze"]),
+        statistic="mean",
+        allowed=("v(up) = [1, 0]",),
+    ),
+    # the seed set of the direction-cosine row above (one set of runs for every L_interpr number of the README)
+    "Fig. 4b: L_interpr keeps the layout": Row(
+        ours=(mean(MAZE_INTERPRETABILITY, "variants/interpretability/trustworthiness"),),
+        seeds=((MAZE_INTERPRETABILITY, "variants/interpretability/seeds"),),
+        length=Length((Num(MAZE_INTERPRETABILITY, "gradient_steps", "d"),), PAPER_STEPS["simple_maze"]),
+        statistic="mean",
+    ),
+    "Fig. 4b, at the paper's length": Row(
+        ours=(
+            maze_100k("interpretability", "direction_cosine"),
+            maze_100k("interpretability", "trustworthiness"),
+            maze_100k("interpretability", "transition_accuracy"),
+            maze_100k("interpretability", "spread"),
+        ),
+        seeds=((MAZE_100K, "variants/interpretability/seeds"),),
+        length=MAZE_100K_LENGTH,
+        statistic="one run",
+    ),
+    "Fig. 8: held-out key mazes": Row(
+        ours=(
+            key_maze("crar_D1", "final_score"),
+            key_maze("crar_D3", "final_score"),
+            key_maze("crar_D6", "final_score"),
+            key_maze("crar_D0", "final_score", template="vs {}"),
+            key_maze("ddqn", "final_score", template="DDQN {}"),
+            key_maze("model_based_D3", "final_score", template="model-based {}"),
+            iqm(KEY_MAZE_50K, "random_walk/final_score", template="random policy {}"),
+        ),
+        seeds=KEY_MAZE_SEEDS,
+        length=KEY_MAZE_LENGTH,
+        statistic="iqm",
+    ),
+    "Fig. 8, the paper's protocol": Row(
+        ours=(
+            key_maze("crar_D1", "paper_score"),
+            key_maze("crar_D3", "paper_score"),
+            key_maze("crar_D6", "paper_score"),
+            key_maze("crar_D0", "paper_score", template="vs {}"),
+            key_maze("ddqn", "paper_score", template="DDQN {}"),
+            key_maze("model_based_D3", "paper_score", template="model-based {}"),
+        ),
+        seeds=KEY_MAZE_SEEDS,
+        length=KEY_MAZE_LENGTH,
+        statistic="iqm",
+    ),
+    "Fig. 8, per state": Row(
+        ours=(
+            *(key_maze(f"crar_D{depth}", "good_action_rate", template=f"D = {depth} {{}}") for depth in (0, 1, 3, 6)),
+            key_maze("model_based_D3", "good_action_rate", template="model-based {}"),
+            key_maze("ddqn", "good_action_rate", template="DDQN {}"),
+            Num(KEY_MAZE_50K, "random_good_rate", ".2f", template="a uniformly random action {} (the same in every run)"),
+        ),
+        seeds=KEY_MAZE_SEEDS,
+        length=KEY_MAZE_LENGTH,
+        statistic="iqm",
+    ),
+    "Fig. 9: on negative images": Row(
+        ours=(
+            iqm(TRANSFER, "arms/with/after_switch", template="right after the switch {}"),
+            iqm(TRANSFER, "arms/without/after_switch", template="vs {} without"),
+            Num(TRANSFER, "before_switch/iqm", ".2f", template="({} before the switch)"),
+            Num(TRANSFER, "after_steps", "d", template="over the {} steps"),
+            iqm(TRANSFER, "arms/with/mean"),
+            iqm(TRANSFER, "arms/without/mean"),
+        ),
+        seeds=((TRANSFER, "seeds"),),
+        length=Length((Num(TRANSFER, "gradient_steps", "k"), Num(TRANSFER, "after_steps", "k")), PAPER_STEPS["key_maze"]),
+        statistic="iqm",
+    ),
+    "Fig. 7: novelty planning": Row(
+        ours=exploration_row(EXPLORATION, EXPLORATION_RUN),
+        seeds=((EXPLORATION, "seeds"),),
+        length=Length((Num(EXPLORATION, "gradient_steps/0", "k"),), PAPER_STEPS["exploration"]),
+        statistic="mean",
+        allowed=("first 20 steps",),
+    ),
+    "Fig. 7, at the paper's length": Row(
+        ours=exploration_row(EXPLORATION_100K, EXPLORATION_100K_RUN),
+        seeds=((EXPLORATION_100K, "seeds"),),
+        length=Length((Num(EXPLORATION_100K, "gradient_steps/0", "k"),), PAPER_STEPS["exploration"]),
+        statistic="mean",
+        allowed=("first 20 steps",),
+    ),
+    "Beyond the paper: MiniGrid Empty-5x5": Row(
+        ours=(minigrid(EMPTY_5X5, "crar"), minigrid(EMPTY_5X5, "dqn", "vs {}")),
+        seeds=((EMPTY_5X5, "algos/crar/seeds"), (EMPTY_5X5, "algos/dqn/seeds")),
+        length=Length((Num(EMPTY_5X5, "timesteps", "k"),), None),
+        statistic="mean",
+    ),
+    "Beyond the paper: MiniGrid Empty-8x8": Row(
+        ours=(
+            minigrid(EMPTY_8X8, "crar"),
+            minigrid(EMPTY_8X8, "dqn", "vs {}"),
+            Derived("results/minigrid/Empty-8x8/summary.json: algos/*/final_return/values", minigrid_solved),
+        ),
+        seeds=((EMPTY_8X8, "algos/crar/seeds"), (EMPTY_8X8, "algos/dqn/seeds")),
+        length=Length((Num(EMPTY_8X8, "timesteps", "k"),), None),
+        statistic="mean",
+    ),
+    "Beyond the paper: MiniGrid DoorKey-5x5": Row(
+        ours=(
+            minigrid(DOORKEY_5X5, "crar"),
+            minigrid(DOORKEY_5X5, "dqn", "vs {}"),
+            minigrid(DOORKEY_5X5, "ppo_zoo", "PPO {}"),
+        ),
+        seeds=tuple((DOORKEY_5X5, f"algos/{algo}/seeds") for algo in ("crar", "dqn", "ppo_zoo")),
+        length=Length((Num(DOORKEY_5X5, "timesteps", "k"),), None),
+        statistic="mean",
+        # the zoo's published number (its benchmark table), no file of this project
+        allowed=("the zoo publishes 0.96",),
+    ),
+    "Beyond the paper: `stop_gradient_next=True` vs the default, catcher": Row(
+        ours=(
+            Num(STOPGRAD_CATCHER, "timesteps", "k", template="after {} steps"),
+            Num(STOPGRAD_CATCHER, "history/0/timestep", "k", template="(at {})"),
+            Num(STOPGRAD_CATCHER, "catch_rate_d0"),
+            Num(STOPGRAD_CATCHER, "history/0/catch_rate_d0", ".2f", template="({}) vs"),
+            Num(DEFAULT_CATCHER, "catch_rate_d0"),
+            Num(DEFAULT_CATCHER, "history/0/catch_rate_d0", ".2f", template="({})"),
+        ),
+        seeds=((STOPGRAD_CATCHER, "seed"), (DEFAULT_CATCHER, "seed")),
+        length=Length((Num(STOPGRAD_CATCHER, "timesteps", "k"),), PAPER_STEPS["catcher"]),
+        statistic="one run",
+    ),
+    "Beyond the paper: `stop_gradient_next=True` vs the default, simple maze": Row(
+        ours=(
+            Num(STOPGRAD_MAZE, "variants/crar/trustworthiness", template="{} vs"),
+            Num(DEFAULT_MAZE, "variants/crar/trustworthiness"),
+        ),
+        seeds=((STOPGRAD_MAZE, "seed"), (DEFAULT_MAZE, "seed")),
+        length=Length((Num(STOPGRAD_MAZE, "gradient_steps", "d"),), PAPER_STEPS["simple_maze"]),
+        statistic="one run",
+    ),
+}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# parsing Markdown tables and accounting for a cell's numbers
+
+
+def split_row(line: str) -> list[str]:
+    """The cells of a Markdown table row, stripped."""
+    return [cell.strip() for cell in CELL_SEPARATOR.split(line.strip())[1:-1]]
+
+
+def tables(text: str) -> list[list[list[str]]]:
+    """Every Markdown table of ``text``: its header row, then its body rows (the |---| line left out)."""
+    found: list[list[list[str]]] = []
+    current: list[list[str]] = []
+    for line in [*text.splitlines(), ""]:
+        if line.startswith("|"):
+            current.append(split_row(line))
+        elif current:
+            found.append([current[0], *current[2:]])
+            current = []
+    return found
+
+
+def readme_table() -> list[list[str]]:
+    """The header and body rows of the table of the README's "## Results" section."""
+    text = README.read_text(encoding="utf-8")
+    section = text.split("\n## Results\n", 1)[1].split("\n## ", 1)[0]
+    found = tables(section)
+    assert len(found) == 1, f"README.md's Results section should hold one table, found {len(found)}"
+    return found[0]
+
+
+def column(header: list[str], word: str) -> int:
+    """The index of the one header cell that starts with ``word``."""
+    indices = [i for i, cell in enumerate(header) if cell.lower().startswith(word)]
+    assert len(indices) == 1, f"README.md Results table: no single column header starting with {word!r}: {header}"
+    return indices[0]
+
+
+def occurrence(text: str) -> re.Pattern[str]:
+    """``text`` where it stands as a whole: no digit, point or minus sign just before it, no digit just after."""
+    before = r"(?<![0-9.\-−])" if text[0].isdigit() else r"(?<![0-9.])"
+    after = r"(?!\.?[0-9])" if text[-1].isdigit() else ""
+    return re.compile(before + re.escape(text) + after)
+
+
+def unaccounted(cell: str, sources: tuple[Source, ...], allowed: tuple[str, ...]) -> list[str]:
+    """
+    What is wrong with ``cell`` (bold marks left out): each source's text that it lacks (longest first, each found
+    once and removed, so that a number cannot count for two sources), then the digits left after the found texts and
+    the ``allowed`` phrases are removed.
+    """
+    rest = cell.replace("**", "")
+    problems = []
+    for source in sorted(sources, key=lambda s: -len(s.text())):
+        expected = source.text()
+        rest, found = occurrence(expected).subn(" ¦ ", rest, count=1)
+        if not found:
+            problems.append(f"{expected!r} (from {source.where()}) is not in the cell")
+    for phrase in allowed:
+        rest = rest.replace(phrase, " ¦ ")
+    if re.search(r"[0-9]", rest):
+        problems.append(f"numbers that no source accounts for are left: {rest!r}")
+    return problems
+
+
+def readme_rows() -> dict[str, list[str]]:
+    """README row label prefix -> the row's cells, each prefix matching exactly one row."""
+    body = readme_table()[1:]
+    matched = {}
+    for prefix in README_ROWS:
+        rows = [row for row in body if row[0].startswith(prefix)]
+        assert len(rows) == 1, f"README.md Results table: {len(rows)} rows start with {prefix!r}"
+        matched[prefix] = rows[0]
+    return matched
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the README's tests
+
+
+def test_every_readme_row_is_mapped() -> None:
+    """Each row of the README's Results table is covered by one entry of README_ROWS, and each entry by one row."""
+    body = readme_table()[1:]
+    for row in body:
+        prefixes = [prefix for prefix in README_ROWS if row[0].startswith(prefix)]
+        assert len(prefixes) == 1, f"README.md Results row {row[0]!r} matches {len(prefixes)} entries: {prefixes}"
+    assert len(readme_rows()) == len(body)
+
+
+@pytest.mark.parametrize("prefix", list(README_ROWS))
+def test_readme_ours_cell(prefix: str) -> None:
+    """Every number of the row's "ours" cell is its file's number, as formatted there, and no other number is left."""
+    cell = readme_rows()[prefix][column(readme_table()[0], "ours")]
+    spec = README_ROWS[prefix]
+    problems = unaccounted(cell, spec.ours, spec.allowed)
+    assert not problems, f"README.md Results row {prefix!r}:\n  " + "\n  ".join(problems)
+
+
+@pytest.mark.parametrize("prefix", list(README_ROWS))
+def test_readme_seeds_cell(prefix: str) -> None:
+    """The seeds cell is the files' seed counts: CRAR / baselines, "one seed" where every arm is a single run."""
+    counts = [seed_count(file, path) for file, path in README_ROWS[prefix].seeds]
+    expected = "one seed" if set(counts) == {1} else " / ".join(str(count) for count in counts)
+    assert readme_rows()[prefix][column(readme_table()[0], "seeds")] == expected, README_ROWS[prefix].seeds
+
+
+@pytest.mark.parametrize("prefix", list(README_ROWS))
+def test_readme_length_cell(prefix: str) -> None:
+    """The length cell is the files' step counts and their share of the paper's."""
+    length = README_ROWS[prefix].length
+    assert readme_rows()[prefix][column(readme_table()[0], "length")] == length.text(), [s.where() for s in length.steps]
+
+
+#: What a "statistic" column of the README's table (if it has one) writes for each kind of row.
+STATISTIC_CELL = {"mean": "mean [95 % CI]", "iqm": "IQM [95 % CI]", "one run": "one run"}
+
+
+@pytest.mark.parametrize("prefix", list(README_ROWS))
+def test_readme_row_statistic(prefix: str) -> None:
+    """Every interval of a row is of the statistic the row is declared with (mean or IQM over seeds), which a
+    "statistic" column, where the table has one, names; rows of single runs print no interval."""
+    spec = README_ROWS[prefix]
+    header = readme_table()[0]
+    if any(cell.lower().startswith("statistic") for cell in header):  # a column that names each row's statistic
+        assert readme_rows()[prefix][column(header, "statistic")] == STATISTIC_CELL[spec.statistic]
+    intervals = [source.path.rsplit("/", 1)[-1] for source in spec.ours if isinstance(source, Num) and source.ci]
+    if spec.statistic == "one run":
+        assert not intervals
+        assert {seed_count(file, path) for file, path in spec.seeds} == {1}
+    else:
+        assert intervals and set(intervals) == {spec.statistic}, intervals
+
+
+def test_readme_intro_names_the_statistics() -> None:
+    """The paragraph above the table says which rows' intervals are of the IQM (the key maze and transfer) and of the
+    mean (elsewhere), as README_ROWS declares them."""
+    iqm_rows = {prefix for prefix, spec in README_ROWS.items() if spec.statistic == "iqm"}
+    assert iqm_rows == {prefix for prefix in README_ROWS if prefix.startswith(("Fig. 8", "Fig. 9"))}
+    text = " ".join(README.read_text(encoding="utf-8").split("\n## Results\n", 1)[1].split("\n|", 1)[0].split())
+    assert "of the interquartile mean on the key maze and in transfer, of the mean elsewhere" in text
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# docs/results.md's summary tables
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The sources of one docs cell and the phrases with digits there that are no result."""
+
+    sources: tuple[Source, ...]
+    allowed: tuple[str, ...] = ()
+
+
+#: A body row of a docs table: its first cell, and its checked cells by column.
+DocRow = tuple[str, dict[int, Cell]]
+
+
+def cells(*columns: Source | tuple[Source, ...] | None) -> dict[int, Cell]:
+    """The checked cells of a row from its second column on (``None``: a cell without numbers)."""
+    checked = {}
+    for index, sources in enumerate(columns, start=1):
+        if sources is None:
+            checked[index] = Cell(())
+        else:
+            checked[index] = Cell(sources if isinstance(sources, tuple) else (sources,))
+    return checked
+
+
+KEY_MAZE_POLICIES = ("crar_D0", "crar_D1", "crar_D3", "crar_D6", "model_based_D3", "ddqn")
+
+
+def key_maze_table(file: str, minus: str, listed: bool) -> tuple[DocRow, ...]:
+    """The docs' per-policy key-maze table: seeds, then the IQM of the three measures."""
+    return tuple(
+        (
+            policy,
+            cells(
+                Seeds(file, f"policies/{policy}/seeds", listed),
+                iqm(file, f"policies/{policy}/paper_score", minus=minus),
+                iqm(file, f"policies/{policy}/final_score", minus=minus),
+                iqm(file, f"policies/{policy}/good_action_rate", ".3f", minus=minus),
+            ),
+        )
+        for policy in KEY_MAZE_POLICIES
+    )
+
+
+def catcher_measure(measure: str, in_each: bool = False) -> dict[int, Cell]:
+    base = f"measures/{measure}"
+    return cells(mean(CATCHER_15K, base), PerSeed(CATCHER_15K, f"{base}/values", in_each=in_each))
+
+
+R2_ROWS = ("ball row", "ball side", "paddle column", "paddle distance to the ball's column")
+R2_KEYS = ("ball_row", "ball_side", "paddle_col", "paddle_distance")
+
+
+def r2_rows(prefix: str, label: str) -> tuple[DocRow, ...]:
+    """The catcher table's four rows of one R² measure (``nn_r2_`` or ``r2_``)."""
+    return tuple(
+        (f"{label}: {name}" if i == 0 else f"… {name}", catcher_measure(prefix + key))
+        for i, (name, key) in enumerate(zip(R2_ROWS, R2_KEYS, strict=True))
+    )
+
+
+MAZE_VARIANTS = (
+    ("CRAR", "crar"),
+    ("without L_d", "no_Ld"),
+    ("auto-encoder loss in place of L_d", "autoencoder"),
+    ("with L_interpr, v(a0) = [1, 0]", "interpretability"),
+)
+COLLAPSED = {"no_Ld": "{} (collapsed to a point)", "autoencoder": "{} (collapsed)"}
+
+
+def maze_seed0_row(variant: str) -> dict[int, Cell]:
+    """A row of the seed-0 quick table: trustworthiness, transition accuracy and spread (none for L_interpr)."""
+    base = f"variants/{variant}"
+    spread: Num | None = None
+    if variant != "interpretability":
+        spread = Num(
+            MAZE_SEED0, f"{base}/spread", ".2f" if variant == "crar" else ".4f", template=COLLAPSED.get(variant, "{}")
+        )
+    return cells(
+        Num(MAZE_SEED0, f"{base}/trustworthiness"),
+        Num(MAZE_SEED0, f"{base}/transition_accuracy", ".2f"),
+        spread,
+    )
+
+
+def maze_summary_row(variant: str) -> dict[int, Cell]:
+    spread_fmt = ".4f" if variant in ("no_Ld", "autoencoder") else ".3f"
+    return cells(
+        maze_quick(variant, "trustworthiness"),
+        maze_quick(variant, "transition_accuracy"),
+        maze_quick(variant, "spread", spread_fmt),
+    )
+
+
+def interpretability_row(variant: str) -> dict[int, Cell]:
+    base = f"variants/{variant}"
+    return cells(
+        mean(MAZE_INTERPRETABILITY, f"{base}/direction_cosine"),
+        PerSeed(MAZE_INTERPRETABILITY, f"{base}/direction_cosine/values"),
+        mean(MAZE_INTERPRETABILITY, f"{base}/trustworthiness"),
+        mean(MAZE_INTERPRETABILITY, f"{base}/transition_accuracy"),
+    )
+
+
+ARM_MEASURES = ("after_switch", "end", "mean")
+
+
+def transfer_row(statistic: str, index: int | None) -> dict[int, Cell]:
+    """A row of the transfer table: one seed's values (``index``), or the mean or IQM over seeds with intervals."""
+
+    def source(base: str) -> Num:
+        if index is not None:
+            return Num(TRANSFER, f"{base}/values/{index}", ".2f")
+        return (mean if statistic == "mean" else iqm)(TRANSFER, base, ".2f")
+
+    return cells(
+        source("before_switch"),
+        tuple(source(f"arms/without/{measure}") for measure in ARM_MEASURES),
+        tuple(source(f"arms/with/{measure}") for measure in ARM_MEASURES),
+    )
+
+
+EXPLORATION_MEASURES = ("top_cells_mean", "top_cells_20", "reach_fraction")
+
+
+def exploration_table_row(file: str, policy: str, per_seed: bool) -> dict[int, Cell]:
+    columns: list[Source] = [exploration(file, policy, measure) for measure in EXPLORATION_MEASURES]
+    if per_seed:
+        columns.append(PerSeed(file, f"policies/{policy}/top_cells_mean/values", ".1f"))
+    return cells(*columns)
+
+
+def minigrid_row(file: str, style: str, *algos: str) -> dict[int, Cell]:
+    """A MiniGrid row: the seeds and the final return of each of ``algos``, joined with " / ", and the returns at the
+    evaluations (``style``: see :func:`evaluations`); the agent's cell is a label, SB3's name its only digit."""
+    checked = cells(
+        None,
+        tuple(Seeds(file, f"algos/{algo}/seeds") for algo in algos),
+        tuple(minigrid(file, algo) for algo in algos),
+        Derived(
+            f"results/minigrid/runs/*/{'|'.join(algos)}_seed*.json: history",
+            functools.partial(minigrid_evaluations, file, algos, style),
+        ),
+    )
+    checked[1] = Cell((), allowed=("SB3", "sb3"))  # the agent: a label
+    return checked
+
+
+def stop_gradient_row(experiment: str, *paths: str, fmt: str = ".3f") -> dict[int, Cell]:
+    """A stop-gradient row of ``experiment`` ("catcher" or "maze"): the default arm's numbers at ``paths``, joined
+    with " / ", then those of ``stop_gradient_next=True``."""
+    default, stopgrad = (DEFAULT_CATCHER, STOPGRAD_CATCHER) if experiment == "catcher" else (DEFAULT_MAZE, STOPGRAD_MAZE)
+    return cells(tuple(Num(default, path, fmt) for path in paths), tuple(Num(stopgrad, path, fmt) for path in paths))
+
+
+BENCH_ENVS = ("Catcher-v0", "KeyMaze-v0")
+
+#: docs/results.md table header (its exact first line) -> its body rows, in order.
+DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
+    "| policy | seeds | paper protocol, IQM [95 % CI] | return on 100 mazes, IQM [95 % CI] "
+    "| good-action rate, IQM [95 % CI] |": key_maze_table(KEY_MAZE_14K, HYPHEN, listed=False),
+    "| policy | seeds | paper score IQM [CI] | final score IQM [CI] | good-action rate IQM [CI] |": key_maze_table(
+        KEY_MAZE_50K, MINUS, listed=True
+    ),
+    "| measure | value | per seed (0 / 1 / 2 / 3 / 4) |": (
+        ("greedy (D = 0) catch rate, 200 episodes", catcher_measure("catch_rate_d0", in_each=True)),
+        ("planning (D = 1) catch rate", catcher_measure("catch_rate_d1", in_each=True)),
+        (
+            "loss terms whose mean over the last 10 logged intervals is below that of the first 10",
+            cells(
+                Derived("results/catcher_15k/runs/*.json: losses", functools.partial(losses_fallen, "{} in each seed")),
+                None,
+            ),
+        ),
+        ("total loss, last / first", catcher_measure("total_loss_ratio")),
+        *r2_rows("nn_r2_", "R² of 5-nearest-neighbour regression from the abstract state"),
+        *r2_rows("r2_", "R² of an affine fit from the abstract state"),
+    ),
+    "| variant | trustworthiness | transition accuracy | spread |": tuple(
+        (label, maze_seed0_row(variant)) for label, variant in MAZE_VARIANTS
+    ),
+    "| variant | trustworthiness, mean [95 % CI] | transition accuracy | spread |": tuple(
+        (label, maze_summary_row(variant)) for label, variant in MAZE_VARIANTS
+    ),
+    "| variant | direction cosine, mean [95 % CI] | per seed (0 / 1 / 2 / 3 / 4) | trustworthiness "
+    "| transition accuracy |": (
+        ("CRAR", interpretability_row("crar")),
+        ("with L_interpr", interpretability_row("interpretability")),
+    ),
+    "| | before the switch | `without`: right after / at the end / mean over the arm "
+    "| `with`: right after / at the end / mean over the arm |": (
+        *((f"seed {seed}", transfer_row("", seed)) for seed in range(5)),
+        ("mean [95 % CI], 5 seeds", transfer_row("mean", None)),
+        ("IQM [95 % CI], 5 seeds", transfer_row("iqm", None)),
+    ),
+    "| policy | distinct top cells in 100 steps | in the first 20 steps | episodes reaching the top part |": (
+        ("`novelty` (observed transitions replace predictions)", exploration_table_row(EXPLORATION, "novelty", False)),
+        ("`novelty_model_only` (the model alone)", exploration_table_row(EXPLORATION, "novelty_model_only", False)),
+        (
+            "`novelty_epsilon` (`novelty`, 10 % random actions)",
+            exploration_table_row(EXPLORATION, "novelty_epsilon", False),
+        ),
+        ("`random`", exploration_table_row(EXPLORATION, "random", False)),
+    ),
+    "| policy | distinct top cells in 100 steps | in the first 20 steps | episodes reaching the top part "
+    "| seeds 0 / 1 / 2, in 100 steps |": tuple(
+        (f"`{policy}`", exploration_table_row(EXPLORATION_100K, policy, True))
+        for policy in ("novelty", "novelty_model_only", "novelty_epsilon", "random")
+    ),
+    "| task, steps | agent | seeds | final return (100 episodes), mean [95 % CI] "
+    "| returns at the evaluations (every 4k, 5k or 10k steps), per seed |": (
+        ("Empty-5x5, 20k", minigrid_row(EMPTY_5X5, "list", "crar")),
+        ("Empty-5x5, 20k", minigrid_row(EMPTY_5X5, "list", "dqn")),
+        ("Empty-5x5, 20k", minigrid_row(EMPTY_5X5, "list", "dqn_sb3")),
+        ("Empty-8x8, 50k", minigrid_row(EMPTY_8X8, "from", "crar")),
+        ("Empty-8x8, 50k", minigrid_row(EMPTY_8X8, "from", "dqn")),
+        ("DoorKey-5x5, 100k", minigrid_row(DOORKEY_5X5, "from", "crar", "dqn")),
+        ("DoorKey-5x5, 100k", minigrid_row(DOORKEY_5X5, "from", "ppo_zoo")),
+    ),
+    "| measure | gradient into e(s') (default) | `stop_gradient_next=True` |": (
+        ("catcher, greedy catch rate after 15k steps (200 episodes)", stop_gradient_row("catcher", "catch_rate_d0")),
+        (
+            "catcher, greedy catch rate at 5k / 10k steps (50 episodes)",
+            stop_gradient_row("catcher", "history/0/catch_rate_d0", "history/1/catch_rate_d0", fmt=".2f"),
+        ),
+        ("simple maze, trustworthiness after 3000 gradient steps", stop_gradient_row("maze", "variants/crar/trustworthiness")),
+        ("simple maze, transition accuracy", stop_gradient_row("maze", "variants/crar/transition_accuracy")),
+        (
+            "gradient step / DQN's ([bench.md](../benchmarks/results/bench.md), catcher / key maze)",
+            cells(
+                tuple(
+                    Num(BENCH, f"gradient_step/rows/label=CRAR {env} vector 3 sum/ratio_to_dqn", ".2f") for env in BENCH_ENVS
+                ),
+                tuple(
+                    Num(BENCH, f"gradient_step/rows/label=CRAR {env} vector 3 sum stop_gradient_next=True/ratio_to_dqn", ".2f")
+                    for env in BENCH_ENVS
+                ),
+            ),
+        ),
+    ),
+}
+
+
+def docs_table(header: str) -> list[list[str]]:
+    """The body rows of the one docs/results.md table whose header line is ``header``."""
+    wanted = split_row(header)
+    found = [table for table in tables(RESULTS_DOC.read_text(encoding="utf-8")) if table[0] == wanted]
+    assert len(found) == 1, f"docs/results.md: {len(found)} tables with the header {header!r}"
+    return found[0][1:]
+
+
+def table_id(header: str) -> str:
+    return " | ".join(cell for cell in split_row(header)[:3] if cell)
+
+
+@pytest.mark.parametrize("header", list(DOCS_TABLES), ids=table_id)
+def test_docs_table(header: str) -> None:
+    """Every cell but the first of each row of the docs table holds its files' numbers, and no other number."""
+    body = docs_table(header)
+    spec = DOCS_TABLES[header]
+    assert [row[0] for row in body] == [label for label, _ in spec], "docs/results.md: the table's rows changed"
+    problems = []
+    for row, (label, checked) in zip(body, spec, strict=True):
+        assert sorted(checked) == list(range(1, len(row))), f"{label!r}: the mapping covers columns {sorted(checked)}"
+        for index, cell in checked.items():
+            problems += [
+                f"{label!r}, column {index}: {problem}" for problem in unaccounted(row[index], cell.sources, cell.allowed)
+            ]
+    assert not problems, f"docs/results.md table {header!r}:\n  " + "\n  ".join(problems)
+
+
+@pytest.mark.parametrize(
+    ("file", "path"),
+    [
+        (CATCHER_15K, "seeds"),
+        *((MAZE_INTERPRETABILITY, f"variants/{variant}/seeds") for variant in ("crar", "interpretability")),
+        (TRANSFER, "seeds"),
+        (EXPLORATION_100K, "seeds"),
+    ],
+)
+def test_per_seed_columns_are_in_seed_order(file: str, path: str) -> None:
+    """The per-seed values that the docs print under "seed 0 / 1 / ..." (or "seed k" rows) are in seed order."""
+    seeds = lookup(file, path)
+    assert seeds == list(range(len(seeds)))
