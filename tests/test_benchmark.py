@@ -176,11 +176,9 @@ def test_operator_timer_times_forward_and_backward_operators():
 
 #: A run of every section in seconds: one gradient step per configuration, a handful of environment steps (and, set in
 #: the test, planning at depths 0 and 1 of one observation).
-TINY_BUDGET = dataclasses.replace(
-    bench.QUICK,
-    **dict(buffer_fill=40, step_rounds=1, separate_envs=(), plan_min_time_s=0.0, env_steps=20, env_rounds=1),
-    **dict(learn_starts=40, learn_steps=5, buffer_transitions=100),
-)
+TINY_BUDGET = dataclasses.replace(bench.QUICK, separate_envs=(), plan_min_time_s=0.0)
+TINY_BUDGET = dataclasses.replace(TINY_BUDGET, buffer_fill=40, step_rounds=1, env_steps=20, env_rounds=1)
+TINY_BUDGET = dataclasses.replace(TINY_BUDGET, learn_starts=40, learn_steps=5, buffer_transitions=100)
 
 
 class InProcessWorker:
