@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import json
 import re
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,14 +80,16 @@ def written(value: float, fmt: str, minus: str = MINUS) -> str:
     return text.replace("-", minus)
 
 
-class Source:
+class Source(ABC):
     """Where one number of a cell comes from; ``text()`` is that number as the cell must print it."""
 
+    @abstractmethod
     def text(self) -> str:
-        raise NotImplementedError
+        """:return: the number as the cell prints it"""
 
+    @abstractmethod
     def where(self) -> str:
-        raise NotImplementedError
+        """:return: the file and path it comes from, for error messages"""
 
 
 @dataclass(frozen=True)
