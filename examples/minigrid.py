@@ -63,7 +63,12 @@ from sb3_crar.networks import DEFAULT_NET_ARCH, CRARCnnEncoder
 ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
 #: ``dqn_sb3``: SB3's DQN with its own ``CnnPolicy`` (NatureCNN, 512 ReLU features, Adam, gradient clip 10) and the
 #: entry's shared settings: a reference for what the shared encoder and optimizer cost or buy.
-ALGOS = ("crar", "dqn", "dqn_sb3", "ppo_zoo")
+ALGOS = ("crar", "crar_novelty", "dqn", "dqn_sb3", "ppo_zoo")
+#: ``crar_novelty``: CRAR with ``exploration="novelty"`` and these settings (:class:`sb3_crar.exploration.NoveltyExploration`;
+#: ``--novelty KEY=VALUE`` changes one), beyond the paper.
+NOVELTY = {"depth": 3, "episode_fraction": 0.5, "memory_size": 1000, "refresh_interval": 1000}
+#: The random-action probability of the second final score (the deterministic policy's action otherwise).
+FINAL_EPSILON = 0.05
 #: The zoo entry used for an environment that has none.
 FALLBACK_ENTRY = "MiniGrid-Empty-8x8-v0"
 #: Added to the run's seed for the evaluation environment.
@@ -179,7 +184,8 @@ def make_model(algo: str, settings: dict[str, Any], env: VecEnv, seed: int) -> B
     """
     shared = {name: settings[name] for name in SHARED if name in settings}
     policy_kwargs = dict(settings["policy_kwargs"])
-    if algo == "crar":
+    if algo in ("crar", "crar_novelty"):
+        novelty = {"exploration": "novelty", "exploration_kwargs": settings["novelty"]} if algo == "crar_novelty" else {}
         return CRAR(
             "CnnPolicy",
             env,
@@ -187,6 +193,7 @@ def make_model(algo: str, settings: dict[str, Any], env: VecEnv, seed: int) -> B
             planning_depth=settings["planning_depth"],
             policy_kwargs=policy_kwargs,
             seed=seed,
+            **novelty,
             **shared,
         )
     if algo == "dqn_sb3":
@@ -238,17 +245,42 @@ def gradient_steps_of(model: BaseAlgorithm) -> int:
     return int(model._n_updates)
 
 
-def mean_return(model: BaseAlgorithm, env: VecEnv, n_episodes: int) -> float:
+class EpsilonGreedy:
+    """
+    An agent's deterministic policy with a uniformly random action with probability ``epsilon`` (the same for every
+    algorithm, PPO's included), for :func:`stable_baselines3.common.evaluation.evaluate_policy`.
+
+    :param model: the agent
+    :param epsilon: the random-action probability
+    :param seed: the seed of the random actions
+    """
+
+    def __init__(self, model: BaseAlgorithm, epsilon: float, seed: int):
+        self.model, self.epsilon, self.rng = model, epsilon, np.random.default_rng(seed)
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Any:
+        actions, state = self.model.predict(observation, state, episode_start, deterministic=True)
+        actions = np.array(actions, copy=True)
+        random = self.rng.random(actions.shape) < self.epsilon
+        n_actions = int(self.model.action_space.n)  # type: ignore[attr-defined]
+        actions[random] = self.rng.integers(n_actions, size=int(random.sum()))
+        return actions, state
+
+
+def mean_return(model: BaseAlgorithm, env: VecEnv, n_episodes: int, epsilon: float = 0.0, seed: int = 0) -> float:
     """
     :param model: the agent
     :param env: the evaluation environment (a ``VecNormalize`` one first takes the training environment's statistics)
-    :param n_episodes: number of deterministic episodes
+    :param n_episodes: number of episodes
+    :param epsilon: probability of a uniformly random action instead of the deterministic policy's (0: deterministic)
+    :param seed: the seed of the random actions
     :return: the mean return (unnormalised)
     """
     training_env = model.get_env()
     if isinstance(env, VecNormalize) and training_env is not None:
         sync_envs_normalization(training_env, env)
-    returns, _ = evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
+    agent: Any = model if epsilon == 0 else EpsilonGreedy(model, epsilon, seed)
+    returns, _ = evaluate_policy(agent, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
     return float(np.mean(returns))
 
 
@@ -318,6 +350,8 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
                 settings[name] = getattr(args, name)
         if args.tile_size is not None:
             settings["tile_size"] = args.tile_size
+        if algo == "crar_novelty":
+            settings["novelty"] = {**NOVELTY, **args.novelty}
         env = make_env(env_id, settings["tile_size"], seed)
         eval_env = make_env(env_id, settings["tile_size"], seed + EVAL_SEED_OFFSET)
         model = make_model(algo, settings, env, seed)
@@ -337,6 +371,7 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     episode_returns = np.concatenate([np.asarray(r, dtype=float) for r in env.env_method("get_episode_rewards")])
     training = {"episodes": len(episode_returns), "episodes_reaching_goal": int(np.sum(episode_returns > 0))}
     final = {algo: mean_return(model, eval_env, args.final_episodes)}
+    final_epsilon = {algo: mean_return(model, eval_env, args.final_episodes, FINAL_EPSILON, seed)}
     meta["wall_seconds"] = round(time.perf_counter() - start, 1)
     result = {
         "experiment": "minigrid",
@@ -353,12 +388,14 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         },
         "history": history,
         "final": final,
+        "final_epsilon": {"epsilon": FINAL_EPSILON, **final_epsilon},
         "training": training,
         "speed": {"train_seconds": round(train_seconds, 1), "steps_per_second": round(timesteps / train_seconds, 2)},
     }
     write_json(args.output_dir / "runs" / env_id / f"{algo}_seed{seed}.json", result)
     print(
-        f"{algo} {env_id} seed {seed}: final mean return {final[algo]:.3f} ({train_seconds:.0f} s; "
+        f"{algo} {env_id} seed {seed}: final mean return {final[algo]:.3f} (epsilon {FINAL_EPSILON}: "
+        f"{final_epsilon[algo]:.3f}; {train_seconds:.0f} s; "
         f"{training['episodes_reaching_goal']} of {training['episodes']} training episodes reached the goal)",
         flush=True,
     )
@@ -367,6 +404,7 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
 
 ALGO_LABELS = {
     "crar": "CRAR",
+    "crar_novelty": "CRAR, novelty exploration",
     "dqn": "DQN, CRAR's encoder",
     "dqn_sb3": "DQN, SB3's CnnPolicy",
     "ppo_zoo": "PPO, the zoo's settings (flat symbolic obs)",
@@ -485,6 +523,21 @@ def plot_returns(summary: dict[str, Any], path: Path) -> Path:
     return save_figure(fig, path)
 
 
+def parse_setting(parser: argparse.ArgumentParser, item: str) -> tuple[str, Any]:
+    """
+    :param parser: for the error
+    :param item: ``KEY=VALUE``, the value a Python literal (``0.25``, ``True``)
+    :return: the key and the value
+    """
+    import ast
+
+    key, sep, value = item.partition("=")
+    try:
+        return key, ast.literal_eval(value) if sep else parser.error(f"--novelty: KEY=VALUE expected, got {item!r}")
+    except (ValueError, SyntaxError):
+        parser.error(f"--novelty {item}: the value must be a Python literal")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", nargs="+", default=[ENVS[0]], help=f"MiniGrid ids (default {ENVS[0]}; the zoo has {ENVS})")
@@ -498,11 +551,19 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     parser.add_argument("--final-episodes", type=int, default=100, help="episodes of the final score")
     parser.add_argument(
+        "--novelty",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"crar_novelty's exploration_kwargs changed from {NOVELTY} (e.g. episode_fraction=0.25)",
+    )
+    parser.add_argument(
         "--aggregate", type=Path, default=None, help="only aggregate the run files of this folder (one environment)"
     )
     add_common_arguments(parser, "results/minigrid")
     args = parser.parse_args()
     args.output_dir = Path(args.output_dir)
+    args.novelty = dict(parse_setting(parser, item) for item in args.novelty)
     if args.aggregate is not None:
         print(summary_markdown(aggregate_runs(args.aggregate, args.output_dir)))
         return

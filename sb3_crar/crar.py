@@ -19,6 +19,7 @@ from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_crar import losses
 from sb3_crar.allocator import keep_freed_memory
+from sb3_crar.exploration import EXPLORATION_MODES, NoveltyExploration, NoveltyExplorer
 from sb3_crar.losses import DEFAULT_LOSS_WEIGHTS, LOSS_MODES
 from sb3_crar.off_policy import ResumableOffPolicyAlgorithm
 from sb3_crar.planning import ARGUMENTS as PLANNING_ARGUMENTS
@@ -119,6 +120,11 @@ class CRAR(ResumableOffPolicyAlgorithm):
     :param stop_gradient_next: compute e(s') without gradient in L_τ and L'_d1, so that the next abstract state is
         a target only (as the next-state targets of TD-MPC2, SPR and EfficientZero). Beyond the paper, whose reference
         code backpropagates into e(s'); off by default. It saves the backward pass of the encoder on s'
+    :param exploration: how training episodes explore: ``"epsilon"`` (the paper's: random actions with probability
+        ``exploration_rate``) or ``"novelty"`` (beyond the paper: a share of the episodes act by planning towards the
+        abstract states least like those already seen, :class:`~sb3_crar.exploration.NoveltyExploration`)
+    :param exploration_kwargs: the settings of ``exploration="novelty"`` (the fields of
+        :class:`~sb3_crar.exploration.NoveltyExploration`; None: its defaults)
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation (``latent_dim``,
@@ -166,6 +172,8 @@ class CRAR(ResumableOffPolicyAlgorithm):
         planning_branching: int | list[int] | None = PlanningSettings.branching,
         max_planning_nodes: int = PlanningSettings.max_nodes,
         stop_gradient_next: bool = False,
+        exploration: str = "epsilon",
+        exploration_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -218,6 +226,8 @@ class CRAR(ResumableOffPolicyAlgorithm):
         self.lr_decay_factor = lr_decay_factor
         self.lr_decay_interval = lr_decay_interval
         self.stop_gradient_next = stop_gradient_next
+        self.exploration = exploration
+        self.exploration_kwargs = exploration_kwargs
         given = [name for name in ("planning", *PLANNING_ARGUMENTS) if name in self.policy_kwargs]
         if given:
             raise ValueError(
@@ -278,6 +288,15 @@ class CRAR(ResumableOffPolicyAlgorithm):
         self.policy_kwargs["planning"].check(n_actions)
         if self.interpretability_directions is not None:
             check_directions(self.interpretability_directions, n_actions)
+        check_choice("exploration", self.exploration, EXPLORATION_MODES)
+        self._novelty: NoveltyExploration | None = None
+        if self.exploration == "novelty":
+            self._novelty = NoveltyExploration.from_kwargs(self.exploration_kwargs)
+            self._novelty.check(n_actions)
+        elif self.exploration_kwargs:
+            raise ValueError(
+                f"exploration_kwargs: settings of exploration='novelty', given with exploration={self.exploration!r}"
+            )
 
     def _validate_activation(self) -> None:
         """Accept ``policy_kwargs["activation_fn"]`` only as tanh, what every network of CRAR uses."""
@@ -314,6 +333,7 @@ class CRAR(ResumableOffPolicyAlgorithm):
         )
         self._setup_term_optimizers()
         self._build_directions()
+        self._explorer: NoveltyExplorer | None = None
 
     def _create_aliases(self) -> None:
         self.encoder = self.policy.encoder
@@ -578,6 +598,65 @@ class CRAR(ResumableOffPolicyAlgorithm):
             key = "train/loss" if term == "loss" else f"train/{term}_loss"
             self.logger.record(key, float(np.mean(floats)))
 
+    # -- exploration="novelty": the hooks of SB3's rollout loop ----------------------------------------------------
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: Any = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        self._explorer = None  # rebuilt at the first exploring step, on the environments' current episodes
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """
+        SB3's action choice, and with ``exploration="novelty"`` (after ``learning_starts``) the novelty planner's in
+        the environments whose episode explores.
+
+        :param learning_starts: environment steps of random actions before learning
+        :param action_noise: unused (discrete actions)
+        :param n_envs: the number of environments
+        :return: the actions to take and to store (the same, for discrete actions)
+        """
+        if self._novelty is None or self.num_timesteps < learning_starts:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        explorer = self._novelty_explorer(n_envs)
+        if explorer.explores.all():  # no environment acts by the usual policy: skip its planning
+            actions = np.zeros(n_envs, dtype=np.int64)
+        else:
+            actions, _ = super()._sample_action(learning_starts, action_noise, n_envs)
+        actions = explorer.act(self._last_obs, actions)  # type: ignore[arg-type]
+        return actions, actions
+
+    def _novelty_explorer(self, n_envs: int) -> NoveltyExplorer:
+        """The explorer, built at the first exploring step and refreshed every ``refresh_interval`` steps."""
+        assert self._novelty is not None and self._last_obs is not None and self.replay_buffer is not None
+        if self._explorer is None:
+            self._explorer = NoveltyExplorer(self._novelty, self.policy, n_envs)
+            for env in range(n_envs):
+                self._explorer.start_episode(env, self._last_obs[env])  # type: ignore[index]
+        if self._explorer.steps_to_refresh <= 0:
+            sample = self.replay_buffer.sample(self._novelty.memory_size, env=self._vec_normalize_env).observations
+            self._explorer.refresh(self.policy, sample)  # type: ignore[arg-type]
+        return self._explorer
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        if self._explorer is not None:
+            self._explorer.observe(buffer_action, new_obs, dones)  # type: ignore[arg-type]
+
     def planning_agreement(self, observations: th.Tensor) -> float:
         """
         Fraction of observations on which the planned action (argmax Q_plan^D) equals the greedy one (argmax Q).
@@ -634,6 +713,8 @@ class CRAR(ResumableOffPolicyAlgorithm):
             "term_optimizers",
             "_directions",
             "_has_direction",
+            "_novelty",
+            "_explorer",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -21,10 +21,14 @@ the planner turns to the actions it has not tried. This stays within the paper's
 predicted state with respect to the abstract states observed so far): what was observed replaces what was predicted.
 """
 
-from typing import NamedTuple, Protocol
+import copy
+import dataclasses
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import torch as th
+
+from sb3_crar.validation import check_int, check_real
 
 
 class TransitionModel(Protocol):
@@ -186,3 +190,186 @@ def novelty_plan(
             score = th.maximum(score, level_novelty) if along_path else level_novelty
         per_first_action = score.view(batch, n_actions, -1).max(dim=2).values
         return per_first_action.argmax(dim=1), per_first_action
+
+
+# -- online: CRAR(..., exploration="novelty") -------------------------------------------------------------------------
+#: The exploration schemes of ``CRAR(exploration=...)``: the paper's epsilon-greedy, or novelty planning (beyond it).
+EXPLORATION_MODES = ("epsilon", "novelty")
+
+
+@dataclasses.dataclass(frozen=True)
+class NoveltyExploration:
+    """
+    The settings of ``CRAR(..., exploration="novelty", exploration_kwargs={...})``, checked when built.
+
+    At the start of each training episode (after ``learning_starts``), with probability ``episode_fraction``, the
+    episode is a novelty episode: every action of it is :func:`novelty_plan`'s, against the known abstract states
+    (``memory_size`` observations drawn from the replay buffer, plus the states the episode has reached) and with the
+    episode's real transitions overriding the model. The other episodes act as usual (planning with
+    ``exploration_rate``-greedy actions). The planner works on a copy of the policy refreshed every
+    ``refresh_interval`` environment steps (as a target network is), so that the known states and the searched ones
+    come from one encoder; each refresh draws and encodes a new sample of the buffer.
+
+    :param depth: length D of the searched action sequences (``n_actions ** depth`` predicted states a step)
+    :param episode_fraction: probability that a training episode is a novelty episode, in [0, 1]
+    :param memory_size: observations of the replay buffer the novelty is measured against, and the most states of
+        one episode kept (so that a step's cost does not grow with the buffer or the episode)
+    :param refresh_interval: environment steps (summed over the environments) between two refreshes of the copy
+        and of the sample
+    :param along_path: score a sequence by its most novel predicted state instead of its last one
+    :param max_nodes: the most predicted states of one search (``n_actions ** depth`` above it is refused)
+    """
+
+    depth: int = 3
+    episode_fraction: float = 0.5
+    memory_size: int = 1000
+    refresh_interval: int = 1000
+    along_path: bool = False
+    max_nodes: int = 10_000
+
+    def __post_init__(self) -> None:
+        name = "exploration_kwargs[{!r}]".format
+        check_int(name("depth"), self.depth, 1)
+        check_real(name("episode_fraction"), self.episode_fraction, 0.0, 1.0)
+        check_int(name("memory_size"), self.memory_size, 1)
+        check_int(name("refresh_interval"), self.refresh_interval, 1)
+        if not isinstance(self.along_path, (bool, np.bool_)):
+            raise ValueError(f"{name('along_path')}: must be True or False, got {self.along_path!r}")
+        check_int(name("max_nodes"), self.max_nodes, 1)
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict[str, Any] | None) -> "NoveltyExploration":
+        """
+        :param kwargs: ``exploration_kwargs`` as the user gave them (None: the defaults)
+        :return: the settings
+        :raises ValueError: naming an unknown key and the accepted ones
+        """
+        kwargs = dict(kwargs or {})
+        fields = [field.name for field in dataclasses.fields(cls)]
+        unknown = sorted(set(kwargs) - set(fields), key=str)
+        if unknown:
+            raise ValueError(f"exploration_kwargs: unknown key(s) {unknown}; accepted: {fields}")
+        return cls(**kwargs)
+
+    def check(self, n_actions: int) -> None:
+        """
+        :param n_actions: the number of actions of the environment
+        :raises ValueError: when a search would predict more than ``max_nodes`` states
+        """
+        if n_actions**self.depth > self.max_nodes:
+            raise ValueError(
+                f"exploration_kwargs['depth']: {n_actions} actions ** depth {self.depth} = {n_actions**self.depth} "
+                f"predicted states a step, above max_nodes={self.max_nodes}; lower the depth or raise max_nodes"
+            )
+
+
+class _Episode:
+    """What one environment's novelty episode has reached: its observations, encoded, and its moves between them."""
+
+    def __init__(self, observation: np.ndarray, limit: int):
+        self.limit = limit
+        self.observations = [observation]
+        self.moves: list[tuple[int, int, int]] = []  # (from, action, to), indices into observations
+        self.encoded: th.Tensor | None = None  # the observations' abstract states under the explorer's copy
+
+    def step(self, action: int, observation: np.ndarray) -> None:
+        self.observations.append(observation)
+        self.moves.append((len(self.observations) - 2, action, len(self.observations) - 1))
+        self.encoded = None
+        excess = len(self.observations) - self.limit
+        if excess > 0:  # keep the last ``limit`` states and the moves between them
+            self.observations = self.observations[excess:]
+            self.moves = [(a - excess, taken, b - excess) for a, taken, b in self.moves if a >= excess]
+
+
+class NoveltyExplorer:
+    """
+    The state of novelty exploration during ``learn()`` (see :class:`NoveltyExploration`): the policy's copy, the
+    encoded sample of the replay buffer and, per environment, whether its episode explores and what it reached.
+    Every step's cost is bounded by the settings: one search of ``n_actions ** depth`` states against at most
+    ``2 * memory_size`` known ones, whatever the buffer's size.
+
+    :param settings: the settings
+    :param policy: the CRAR policy (copied, then refreshed from it)
+    :param n_envs: the number of environments
+    """
+
+    def __init__(self, settings: NoveltyExploration, policy: th.nn.Module, n_envs: int):
+        self.settings = settings
+        self.copy = copy.deepcopy(policy)
+        self.copy.set_training_mode(False)  # type: ignore[operator]
+        self.known: th.Tensor | None = None
+        self.steps_to_refresh = 0
+        self.explores = np.zeros(n_envs, dtype=bool)
+        self.episodes: list[_Episode | None] = [None] * n_envs
+
+    def _encode(self, observations: np.ndarray) -> th.Tensor:
+        tensor, _ = self.copy.obs_to_tensor(observations)  # type: ignore[operator]
+        with th.no_grad():
+            return self.copy.encode(tensor)  # type: ignore[operator]
+
+    def refresh(self, policy: th.nn.Module, sample: th.Tensor) -> None:
+        """
+        Copy the policy's weights and encode a new sample of the replay buffer.
+
+        :param policy: the policy being trained
+        :param sample: observations drawn from the replay buffer, as tensors
+        """
+        self.copy.load_state_dict(policy.state_dict())
+        with th.no_grad():
+            self.known = self.copy.encode(sample)  # type: ignore[operator]
+        for episode in self.episodes:
+            if episode is not None:
+                episode.encoded = None
+        self.steps_to_refresh = self.settings.refresh_interval
+
+    def start_episode(self, env: int, observation: np.ndarray) -> None:
+        """
+        Draw whether environment ``env``'s new episode explores (NumPy's global generator, as SB3's ε-greedy).
+
+        :param env: the environment's index
+        :param observation: the episode's first observation
+        """
+        self.explores[env] = np.random.rand() < self.settings.episode_fraction
+        self.episodes[env] = _Episode(observation, self.settings.memory_size) if self.explores[env] else None
+
+    def act(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """
+        :param observations: the current observation of every environment
+        :param actions: the usual policy's actions, kept for the environments whose episode does not explore
+        :return: the actions, the novelty planner's for the exploring environments
+        """
+        assert self.known is not None, "refresh() before act()"
+        actions = np.array(actions, copy=True).reshape(len(self.explores))
+        for env in np.flatnonzero(self.explores):
+            episode = self.episodes[env]
+            assert episode is not None
+            if episode.encoded is None:
+                episode.encoded = self._encode(np.stack(episode.observations))
+            moves = np.array(episode.moves, dtype=np.int64).reshape(-1, 3)
+            observed = ObservedTransitions(
+                episode.encoded[moves[:, 0]], th.as_tensor(moves[:, 1], device=self.known.device), episode.encoded[moves[:, 2]]
+            )
+            root = self._encode(observations[env : env + 1])
+            known = th.cat([self.known, episode.encoded])
+            action, _ = novelty_plan(self.copy, root, known, self.settings.depth, self.settings.along_path, observed)  # type: ignore[arg-type]
+            actions[env] = int(action[0])
+        return actions
+
+    def observe(self, actions: np.ndarray, new_observations: np.ndarray, dones: np.ndarray) -> None:
+        """
+        Record one environment step: an exploring episode keeps the state it reached; an episode that ended starts a
+        new one (``new_observations`` then holds the reset's observation, as in SB3's VecEnvs).
+
+        :param actions: the actions taken
+        :param new_observations: the observations after the step
+        :param dones: whether each episode ended
+        """
+        self.steps_to_refresh -= len(dones)
+        for env, done in enumerate(dones):
+            if done:
+                self.start_episode(env, new_observations[env])
+            elif self.explores[env]:
+                episode = self.episodes[env]
+                assert episode is not None
+                episode.step(int(np.asarray(actions).reshape(-1)[env]), new_observations[env])
