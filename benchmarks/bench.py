@@ -21,9 +21,11 @@ Measures, against Stable-Baselines3 baselines where one exists:
    the gradient steps (acting, planning, buffer, logging).
 4. **Replay buffer memory** for 2·10^5 key-maze transitions: logical size (``nbytes``) and resident size after
    filling it, with and without ``optimize_memory_usage``; and whether CRAR accepts ``optimize_memory_usage=True``.
+5. **Acting with** ``exploration="novelty"`` (:mod:`benchmarks.exploration`): the cost of an environment step against
+   the usual policy's, at two replay buffer sizes (bounded by the option's settings, not by the buffer).
 
-Each section is a module of the ``benchmarks`` package (``step``, ``planning``, ``throughput``, ``memory``; shared
-helpers in ``helpers``); this driver runs them, checks the targets and writes the report. Results go to
+Each section is a module of the ``benchmarks`` package (``step``, ``planning``, ``throughput``, ``memory``,
+``exploration``; shared helpers in ``helpers``); this driver runs them, checks the targets and writes the report. Results go to
 ``<output-dir>/bench.json`` and ``<output-dir>/bench.md`` (a Markdown report whose header gives the
 machine, torch version, thread count and the exact command); the report ends with PASS/MISS per target.
 
@@ -50,6 +52,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.utils import get_device
 
+from benchmarks.exploration import bench_exploration, markdown_exploration
 from benchmarks.helpers import BATCH_SIZE, GIB, SEED, Budget, machine_description, table, timed
 from benchmarks.memory import FULL_BUFFER_TRANSITIONS, bench_memory, markdown_memory
 from benchmarks.planning import bench_planning, markdown_planning
@@ -86,6 +89,8 @@ FULL = Budget(
     learn_starts=500,
     learn_steps=1000,
     buffer_transitions=FULL_BUFFER_TRANSITIONS,
+    explore_buffers=(2_000, 50_000),
+    explore_steps=2_000,
 )
 QUICK = Budget(
     buffer_fill=300,
@@ -103,6 +108,8 @@ QUICK = Budget(
     learn_starts=100,
     learn_steps=30,
     buffer_transitions=10_000,
+    explore_buffers=(500, 5_000),
+    explore_steps=300,
 )
 
 
@@ -153,7 +160,7 @@ def guard_cost(steps: dict[str, Any], repeats: int = 2000, device: str = "cpu") 
 
 
 #: The sections, in the order they run.
-SECTIONS = ("memory", "gradient_step", "guard", "planning", "throughput")
+SECTIONS = ("memory", "gradient_step", "guard", "planning", "throughput", "exploration")
 
 
 # -- report -------------------------------------------------------------------------------------------------------------
@@ -280,6 +287,8 @@ def markdown(results: dict[str, Any]) -> str:
         lines += ["", *markdown_throughput(results["throughput"])]
     if "memory" in results:
         lines += ["", *markdown_memory(results["memory"])]
+    if "exploration" in results:
+        lines += ["", *markdown_exploration(results["exploration"])]
     lines += [
         "",
         "## Targets",
@@ -369,6 +378,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ("guard", lambda _: guard_cost(results["gradient_step"], device=args.device)),
         ("planning", partial(bench_planning, device=args.device)),
         ("throughput", partial(bench_throughput, device=args.device)),
+        ("exploration", partial(bench_exploration, device=args.device)),
     ]
     for name, bench in sections:
         if name not in args.sections:

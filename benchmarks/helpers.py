@@ -44,6 +44,8 @@ class Budget:
     :param learn_starts: ``learning_starts`` of the ``learn()`` throughput run
     :param learn_steps: environment steps timed after ``learning_starts`` (one gradient step each)
     :param buffer_transitions: transitions of the buffer whose resident memory is measured
+    :param explore_buffers: the replay buffer sizes at which the cost of a step of ``exploration="novelty"`` is timed
+    :param explore_steps: environment steps timed per configuration (no gradient step)
     """
 
     buffer_fill: int
@@ -61,6 +63,8 @@ class Budget:
     learn_starts: int
     learn_steps: int
     buffer_transitions: int
+    explore_buffers: tuple[int, ...]
+    explore_steps: int
 
 
 def _read_first(path: str, key: str) -> str | None:

@@ -607,29 +607,31 @@ class CRAR(ResumableOffPolicyAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, Any]:
-        self._explorer = None  # rebuilt at the first exploring step, on the environments' current episodes
+        if reset_num_timesteps or self._last_obs is None:  # SB3 resets the environments: new episodes
+            self._explorer = None  # rebuilt at the first exploring step
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         """
-        SB3's action choice, and with ``exploration="novelty"`` (after ``learning_starts``) the novelty planner's in
-        the environments whose episode explores.
+        SB3's action choice, and with ``exploration="novelty"`` (after ``learning_starts``, on a non-empty replay
+        buffer) the novelty planner's in the environments whose episode explores.
 
         :param learning_starts: environment steps of random actions before learning
         :param action_noise: unused (discrete actions)
         :param n_envs: the number of environments
         :return: the actions to take and to store (the same, for discrete actions)
         """
-        if self._novelty is None or self.num_timesteps < learning_starts:
+        empty = self.replay_buffer is None or self.replay_buffer.size() == 0  # e.g. loaded without its buffer
+        if self._novelty is None or self.num_timesteps < learning_starts or empty:
             return super()._sample_action(learning_starts, action_noise, n_envs)
         explorer = self._novelty_explorer(n_envs)
         if explorer.explores.all():  # no environment acts by the usual policy: skip its planning
             actions = np.zeros(n_envs, dtype=np.int64)
         else:
             actions, _ = super()._sample_action(learning_starts, action_noise, n_envs)
-        actions = explorer.act(self._last_obs, actions)  # type: ignore[arg-type]
+        actions = explorer.act(actions)
         return actions, actions
 
     def _novelty_explorer(self, n_envs: int) -> NoveltyExplorer:

@@ -270,16 +270,17 @@ class _Episode:
         self.limit = limit
         self.observations = [observation]
         self.moves: list[tuple[int, int, int]] = []  # (from, action, to), indices into observations
-        self.encoded: th.Tensor | None = None  # the observations' abstract states under the explorer's copy
+        #: the abstract states of the first observations under the explorer's copy (all but the newest, usually)
+        self.encoded: th.Tensor | None = None
 
     def step(self, action: int, observation: np.ndarray) -> None:
         self.observations.append(observation)
         self.moves.append((len(self.observations) - 2, action, len(self.observations) - 1))
-        self.encoded = None
         excess = len(self.observations) - self.limit
         if excess > 0:  # keep the last ``limit`` states and the moves between them
             self.observations = self.observations[excess:]
             self.moves = [(a - excess, taken, b - excess) for a, taken, b in self.moves if a >= excess]
+            self.encoded = None if self.encoded is None else self.encoded[excess:]
 
 
 class NoveltyExplorer:
@@ -333,9 +334,10 @@ class NoveltyExplorer:
         self.explores[env] = np.random.rand() < self.settings.episode_fraction
         self.episodes[env] = _Episode(observation, self.settings.memory_size) if self.explores[env] else None
 
-    def act(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    def act(self, actions: np.ndarray) -> np.ndarray:
         """
-        :param observations: the current observation of every environment
+        Plan for novelty from each exploring environment's current observation (its episode's newest).
+
         :param actions: the usual policy's actions, kept for the environments whose episode does not explore
         :return: the actions, the novelty planner's for the exploring environments
         """
@@ -344,13 +346,15 @@ class NoveltyExplorer:
         for env in np.flatnonzero(self.explores):
             episode = self.episodes[env]
             assert episode is not None
-            if episode.encoded is None:
-                episode.encoded = self._encode(np.stack(episode.observations))
+            # encode only what the copy has not encoded yet: after a step, the new observation
+            done = 0 if episode.encoded is None else episode.encoded.shape[0]
+            new = self._encode(np.stack(episode.observations[done:]))
+            episode.encoded = new if episode.encoded is None else th.cat([episode.encoded, new])
+            root = episode.encoded[-1:]  # the environment's current observation is its episode's newest
             moves = np.array(episode.moves, dtype=np.int64).reshape(-1, 3)
             observed = ObservedTransitions(
                 episode.encoded[moves[:, 0]], th.as_tensor(moves[:, 1], device=self.known.device), episode.encoded[moves[:, 2]]
             )
-            root = self._encode(observations[env : env + 1])
             known = th.cat([self.known, episode.encoded])
             action, _ = novelty_plan(self.copy, root, known, self.settings.depth, self.settings.along_path, observed)  # type: ignore[arg-type]
             actions[env] = int(action[0])

@@ -179,6 +179,7 @@ def test_operator_timer_times_forward_and_backward_operators():
 TINY_BUDGET = dataclasses.replace(bench.QUICK, separate_envs=(), plan_min_time_s=0.0)
 TINY_BUDGET = dataclasses.replace(TINY_BUDGET, buffer_fill=40, step_rounds=1, env_steps=20, env_rounds=1)
 TINY_BUDGET = dataclasses.replace(TINY_BUDGET, learn_starts=40, learn_steps=5, buffer_transitions=100)
+TINY_BUDGET = dataclasses.replace(TINY_BUDGET, explore_buffers=(50, 120), explore_steps=10)
 
 
 class InProcessWorker:
@@ -223,7 +224,7 @@ def test_device_flag_reaches_every_model(tmp_path: Path, monkeypatch: pytest.Mon
     assert results["meta"]["device"] == "auto" and results["meta"]["torch_device"] == "cpu"
     assert results["gradient_step"]["device"] == "auto"
     devices = [row["device"] for row in results["gradient_step"]["rows"] + results["planning"]["rows"]]
-    devices += [row["device"] for row in results["throughput"]["learn"]["rows"]]
+    devices += [row["device"] for row in results["throughput"]["learn"]["rows"] + results["exploration"]["rows"]]
     devices += [results["guard"]["device"], results["memory"]["crar_optimize_memory_usage"]["device"]]
     assert devices and set(devices) == {"cpu"}
     assert "device: cpu" in (tmp_path / "bench.md").read_text()

@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 import sb3_crar
+from sb3_crar.exploration import NoveltyExploration
 from sb3_crar.losses import LOSS_TERMS
 from sb3_crar.policies import CnnPolicy, CRARPolicy
 
@@ -81,6 +82,7 @@ def forwards_the_rest(cls: type) -> bool:
     [
         ("## `CRAR`", sb3_crar.CRAR, NOT_SETTINGS["CRAR"]),
         ("## `policy_kwargs`: `CRARPolicy`", CRARPolicy, NOT_SETTINGS["CRARPolicy"]),
+        ("## `exploration_kwargs`: `NoveltyExploration`", NoveltyExploration, {"self"}),
     ],
 )
 def test_settings_table_equals_the_signature(heading: str, cls: type, skip: set[str]) -> None:

@@ -1,0 +1,175 @@
+"""
+``CRAR(exploration="novelty")``, beyond the paper: its settings checked, the novelty planner called on a bounded
+memory whatever the buffer's size, its actions taken in the exploring episodes and only there, reproducible with a
+seed, kept by save and load (``sb3_crar.exploration.NoveltyExploration`` and ``NoveltyExplorer``).
+"""
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_crar import CRAR
+from sb3_crar import exploration as exploration_module
+from sb3_crar.exploration import NoveltyExploration, _Episode
+
+#: A novelty run on CartPole: learning from step 100, a refresh every 50 steps, 16 known states from the buffer.
+NOVELTY = dict(
+    exploration="novelty",
+    exploration_kwargs=dict(depth=2, episode_fraction=1.0, memory_size=16, refresh_interval=50),
+    buffer_size=2000,
+    learning_starts=100,
+    batch_size=8,
+    target_update_interval=20,
+    planning_depth=1,
+)
+
+
+def novelty_model(make_crar: Callable[..., CRAR], **changes: Any) -> CRAR:
+    """A novelty run's model, with ``changes`` to :data:`NOVELTY` (``exploration_kwargs`` merged)."""
+    kwargs = {**NOVELTY, **changes}
+    kwargs["exploration_kwargs"] = {**NOVELTY["exploration_kwargs"], **changes.get("exploration_kwargs", {})}  # type: ignore[dict-item]
+    return make_crar(**kwargs)
+
+
+@pytest.fixture
+def planner_calls(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
+    """Every call of the novelty planner during ``learn()``: the sizes of its known set and of its observed moves."""
+    calls: list[dict[str, Any]] = []
+    plan = exploration_module.novelty_plan
+
+    def recording(model, x, known, depth, along_path=False, observed=None):  # type: ignore[no-untyped-def]
+        calls.append({"known": known.shape[0], "observed": 0 if observed is None else observed.states.shape[0], "x": x})
+        return plan(model, x, known, depth, along_path, observed)
+
+    monkeypatch.setattr(exploration_module, "novelty_plan", recording)
+    return calls
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(depth=0), "exploration_kwargs['depth']: must be an integer >= 1"),
+        (dict(depth=2.0), "exploration_kwargs['depth']: must be an integer >= 1"),
+        (dict(depth=14), "exploration_kwargs['depth']: 2 actions ** depth 14 = 16384"),
+        (dict(episode_fraction=-0.1), "exploration_kwargs['episode_fraction']: must be in [0.0, 1.0]"),
+        (dict(episode_fraction=1.5), "exploration_kwargs['episode_fraction']: must be in [0.0, 1.0]"),
+        (dict(episode_fraction=float("nan")), "exploration_kwargs['episode_fraction']"),
+        (dict(memory_size=0), "exploration_kwargs['memory_size']: must be an integer >= 1"),
+        (dict(refresh_interval=0), "exploration_kwargs['refresh_interval']: must be an integer >= 1"),
+        (dict(along_path="yes"), "exploration_kwargs['along_path']: must be True or False"),
+        (dict(max_nodes=0), "exploration_kwargs['max_nodes']: must be an integer >= 1"),
+        (dict(dpeth=2), "exploration_kwargs: unknown key(s) ['dpeth']; accepted: ['depth'"),
+    ],
+)
+def test_bad_settings_fail_at_construction(kwargs: dict[str, Any], message: str) -> None:
+    with pytest.raises(ValueError) as error:
+        CRAR("MlpPolicy", "CartPole-v1", exploration="novelty", exploration_kwargs=kwargs)
+    assert message in str(error.value)
+
+
+def test_exploration_takes_epsilon_or_novelty_and_its_settings_only_with_novelty() -> None:
+    with pytest.raises(ValueError, match=r"exploration: must be one of \('epsilon', 'novelty'\), got 'ucb'"):
+        CRAR("MlpPolicy", "CartPole-v1", exploration="ucb")
+    with pytest.raises(ValueError, match="exploration_kwargs: settings of exploration='novelty'"):
+        CRAR("MlpPolicy", "CartPole-v1", exploration_kwargs={"depth": 2})
+    assert CRAR("MlpPolicy", "CartPole-v1", exploration="novelty")._novelty == NoveltyExploration()
+
+
+def test_the_planner_sees_a_bounded_memory_while_the_buffer_grows(
+    make_crar: Callable[..., CRAR], planner_calls: list[dict[str, Any]]
+) -> None:
+    model = novelty_model(make_crar).learn(700)
+    assert model.replay_buffer is not None and model.replay_buffer.size() == 700
+    # one call per step from learning_starts on (every episode explores), never more than 16 + 16 known states
+    assert len(planner_calls) == 600
+    assert all(16 < call["known"] <= 32 for call in planner_calls)
+    assert max(call["known"] for call in planner_calls) == 32  # the episode's part reached its limit
+    assert max(call["observed"] for call in planner_calls) == 15  # the moves between its 16 last states
+    assert all(call["x"].shape == (1, 3) for call in planner_calls)
+
+
+def test_its_actions_are_taken_in_exploring_episodes_only(
+    make_crar: Callable[..., CRAR], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a planner that always answers 1, where the usual policy of a model that does not act at random never does
+    monkeypatch.setattr(exploration_module, "novelty_plan", lambda *args, **kwargs: (th.ones(1, dtype=th.long), None))
+    monkeypatch.setattr(CRAR, "predict", lambda self, *args, **kwargs: (np.zeros(1, dtype=np.int64), None))
+    model = novelty_model(make_crar).learn(300)
+    actions = model.replay_buffer.actions[:300, 0, 0]  # type: ignore[union-attr]
+    assert (actions[100:] == 1).all() and (actions[:100] == 0).sum() > 0  # random before learning_starts
+    never = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.0}).learn(300)
+    assert (never.replay_buffer.actions[100:300, 0, 0] == 0).all()  # type: ignore[union-attr]
+
+
+def test_a_share_of_the_episodes_explores(make_crar: Callable[..., CRAR], planner_calls: list[dict[str, Any]]) -> None:
+    model = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.5}).learn(600)
+    assert 0 < len(planner_calls) < 500  # some episodes explored, others acted as usual
+    assert model._explorer is not None and model._explorer.settings.episode_fraction == 0.5
+
+
+def test_the_planners_copy_is_refreshed_every_refresh_interval_steps(
+    make_crar: Callable[..., CRAR], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    refreshes: list[int] = []
+    refresh = exploration_module.NoveltyExplorer.refresh
+
+    def recording(self, policy, sample):  # type: ignore[no-untyped-def]
+        refresh(self, policy, sample)
+        refreshes.append(model.num_timesteps)
+        assert all(th.equal(a, b) for a, b in zip(self.copy.parameters(), policy.parameters(), strict=True))
+        assert self.known is not None and self.known.shape == (16, 3)  # a new sample of memory_size, encoded
+
+    monkeypatch.setattr(exploration_module.NoveltyExplorer, "refresh", recording)
+    model = novelty_model(make_crar)
+    model.learn(360)
+    assert refreshes == [100, 150, 200, 250, 300, 350]  # from the first exploring step, every 50 steps
+    explorer = model._explorer
+    assert explorer is not None
+    lagging = [not th.equal(a, b) for a, b in zip(explorer.copy.parameters(), model.policy.parameters(), strict=True)]
+    assert any(lagging)  # 10 gradient steps since the last copy
+
+
+def test_an_episode_keeps_its_last_states_and_the_moves_between_them() -> None:
+    episode = _Episode(np.array([0.0]), limit=3)
+    for k in range(1, 6):
+        episode.step(k % 2, np.array([float(k)]))
+    assert [float(o[0]) for o in episode.observations] == [3.0, 4.0, 5.0]
+    assert episode.moves == [(0, 0, 1), (1, 1, 2)]  # 3 -> 4 by action 0, 4 -> 5 by action 1
+
+
+def test_a_seeded_run_is_reproducible(make_crar: Callable[..., CRAR]) -> None:
+    runs = [novelty_model(make_crar, seed=7, exploration_kwargs={"episode_fraction": 0.5}).learn(400) for _ in range(2)]
+    buffers = [run.replay_buffer for run in runs]
+    assert buffers[0] is not None and buffers[1] is not None
+    np.testing.assert_array_equal(buffers[0].actions[:400], buffers[1].actions[:400])
+    for a, b in zip(runs[0].policy.parameters(), runs[1].policy.parameters(), strict=True):
+        assert th.equal(a, b)
+
+
+def test_several_environments_explore_each_their_own_episode(
+    make_crar: Callable[..., CRAR], planner_calls: list[dict[str, Any]]
+) -> None:
+    env = make_vec_env("CartPole-v1", n_envs=2, seed=0)
+    model = novelty_model(make_crar, env=env).learn(400)
+    assert model._explorer is not None and len(model._explorer.episodes) == 2
+    assert len(planner_calls) == 400 - 100  # both environments, every step from learning_starts on
+
+
+def test_save_and_load_keep_the_option(make_crar: Callable[..., CRAR], tmp_path: Path) -> None:
+    model = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.25, "along_path": True}).learn(150)
+    model.save(tmp_path / "novelty")
+    loaded = CRAR.load(tmp_path / "novelty", env=model.get_env())
+    assert loaded.exploration == "novelty"
+    assert loaded._novelty == NoveltyExploration(
+        depth=2, episode_fraction=0.25, memory_size=16, refresh_interval=50, along_path=True
+    )
+    assert loaded._explorer is None  # rebuilt at the next exploring step
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded._explorer is not None
+    with pytest.raises(ValueError, match=r"exploration_kwargs\['depth'\]"):
+        CRAR.load(tmp_path / "novelty", exploration_kwargs={"depth": 0})
