@@ -124,8 +124,8 @@ class FusedModelStep:
     @staticmethod
     def supports(transition: nn.Module, reward: nn.Module, discount: nn.Module) -> bool:
         """
-        :return: whether the three heads are dense tanh networks of a vector abstract state, with reward and discount
-            of the same depth (what the fusion handles)
+        :return: whether the three heads are dense tanh networks of a vector abstract state, each with a hidden
+            layer, with reward and discount of the same depth (what the fusion handles)
         """
         layers = []
         for head in (transition, reward, discount):
@@ -136,6 +136,8 @@ class FusedModelStep:
             if kinds[-1] is not nn.Linear or any(k not in (nn.Linear, nn.Tanh) for k in kinds):
                 return False
             if any(kinds[i] is kinds[i + 1] for i in range(len(kinds) - 1)):
+                return False
+            if kinds.count(nn.Linear) < 2:  # no hidden layer: the fused first layer would be the output, with a tanh
                 return False
             layers.append(kinds.count(nn.Linear))
         return layers[1] == layers[2]

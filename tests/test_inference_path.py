@@ -90,18 +90,26 @@ def test_fused_model_step_matches_the_heads_through_training_and_loading(tmp_pat
     assert out[2].requires_grad
 
 
-def test_fused_model_step_only_where_it_applies(make_crar):
+@pytest.mark.parametrize(
+    "net_arch",
+    [
+        dict(reward=[8], discount=[8, 8]),  # reward and discount of different depths
+        dict(reward=[], discount=[]),  # linear heads: no hidden layer to fuse
+        dict(transition=[]),
+    ],
+)
+def test_fused_model_step_only_where_it_applies(net_arch, make_crar):
     structured = make_crar("CnnPolicy", "CRAR/KeyMaze-v0", policy_kwargs=dict(latent_channels=3), buffer_size=10, seed=0)
     assert structured.policy._fused_model_step is None
-    uneven = make_crar(policy_kwargs=dict(net_arch=dict(reward=[8], discount=[8, 8])), buffer_size=10, seed=0)
-    assert uneven.policy._fused_model_step is None
-    device = uneven.policy.device
-    x, actions = th.randn(3, uneven.policy.latent_dim, device=device), th.tensor([0, 1, 0], device=device)
+    other = make_crar(policy_kwargs=dict(net_arch=net_arch), buffer_size=10, seed=0, planning_depth=2)
+    assert other.policy._fused_model_step is None
+    device = other.policy.device
+    x, actions = th.randn(3, other.policy.latent_dim, device=device), th.tensor([0, 1, 0], device=device)
     with th.no_grad():
-        for got, expected in zip(
-            uneven.policy.model_step(x, actions), unfused_model_step(uneven.policy, x, actions), strict=True
-        ):
+        for got, expected in zip(other.policy.model_step(x, actions), unfused_model_step(other.policy, x, actions), strict=True):
             th.testing.assert_close(got, expected)
+    obs = other.env.reset()  # type: ignore[union-attr]
+    other.predict(obs, deterministic=True)  # plans through the heads (the fused step used to fail here)
 
 
 @pytest.mark.parametrize("depth", [1, 3])
