@@ -47,7 +47,9 @@ def acting_cost(buffer_size: int, steps: int, device: str = "cpu") -> list[dict[
     filled.learn(buffer_size)  # random actions until learning_starts: a full buffer of random transitions
     rows = []
     for mode in ("epsilon", "novelty"):
-        settings = {"exploration": "novelty", "exploration_kwargs": {"episode_fraction": 1.0}} if mode == "novelty" else {}
+        settings: dict[str, Any] = (
+            {"exploration": "novelty", "exploration_kwargs": {"episode_fraction": 1.0}} if mode == "novelty" else {}
+        )
         model = CRAR("CnnPolicy", ENV_ID, learning_starts=0, **common, **settings)
         model.replay_buffer = filled.replay_buffer
         model.learn(WARMUP_STEPS)
@@ -97,7 +99,12 @@ def markdown_exploration(section: dict[str, Any]) -> list[str]:
     ]
     columns = [("buffer", "r"), ("usual policy, µs / step", "r"), ("novelty, µs / step", "r"), ("novelty / usual", "r")]
     body = [
-        [str(size), f"{cost['epsilon', size]:.0f}", f"{cost['novelty', size]:.0f}", f"{section['novelty_over_epsilon'][str(size)]:.2f}"]
+        [
+            str(size),
+            f"{cost['epsilon', size]:.0f}",
+            f"{cost['novelty', size]:.0f}",
+            f"{section['novelty_over_epsilon'][str(size)]:.2f}",
+        ]
         for size in sizes
     ]
     lines += table(columns, body)

@@ -7,7 +7,8 @@ the replay buffer samples its batches from numpy's). With ``--stop-after MINUTES
 first checkpoint after that much training and ends without results. The same command run again resumes from the
 checkpoint: it collects the same data again (the collection is seeded), loads the agent, restores the generators and
 trains the remaining steps, so a resumed run computes the same numbers as an uninterrupted one (on the same machine
-and library versions). Its result file records every segment (command line, commit, start, steps, training time).
+and library versions). Its result file records every segment (command line, commit, machine, start, steps, training
+time), and at its top the whole run's (:func:`whole_run`).
 
 The checkpoint lives in ``<output-dir>/checkpoints/<run>/`` and is removed when the run has written its results.
 """
@@ -143,7 +144,7 @@ def train_offline(
         segments = saved["segments"]
         done = model.num_timesteps
         print(f"resuming from gradient step {done} of {gradient_steps} ({directory})", flush=True)
-    current = {key: meta[key] for key in ("argv", "commit", "started")} | {"from_step": done}
+    current = {key: meta[key] for key in ("argv", "commit", "machine", "started")} | {"from_step": done}
     start = time.perf_counter()
     if done < gradient_steps:
         callback = None
@@ -160,6 +161,28 @@ def train_offline(
         return model, None
     segment = {**current, "to_step": model.num_timesteps, "train_seconds": round(time.perf_counter() - start, 1)}
     return model, [*segments, segment]
+
+
+def whole_run(meta: dict[str, Any], segments: list[dict[str, Any]], wall_seconds: float) -> dict[str, Any]:
+    """
+    The metadata of a whole run from that of its last invocation and its segments: the first segment's start, the
+    commit of each segment (``commits``; ``commit`` the first's), and the wall time summed over the invocations (each
+    earlier one counted by its training time, the last one whole).
+
+    :param meta: the last invocation's metadata (``examples.records.run_metadata()``)
+    :param segments: the run's segments, from :func:`train_offline`
+    :param wall_seconds: the last invocation's wall time
+    :return: the run's metadata, with ``segments``
+    """
+    earlier = sum(segment["train_seconds"] for segment in segments[:-1])
+    return {
+        **meta,
+        "commit": segments[0]["commit"],
+        "commits": [segment["commit"] for segment in segments],
+        "started": segments[0]["started"],
+        "wall_seconds": round(earlier + wall_seconds, 1),
+        "segments": segments,
+    }
 
 
 def remove_checkpoint(directory: Path) -> None:

@@ -52,7 +52,13 @@ from crar_envs import SimpleMazeEnv
 from crar_envs.grid import AGENT
 
 from examples.agents import make_model
-from examples.checkpoints import add_checkpoint_arguments, check_checkpoint_arguments, remove_checkpoint, train_offline
+from examples.checkpoints import (
+    add_checkpoint_arguments,
+    check_checkpoint_arguments,
+    remove_checkpoint,
+    train_offline,
+    whole_run,
+)
 from examples.cli import add_common_arguments, start_run
 from examples.records import experiment_runs, run_metadata, write_json, write_summary
 from examples.simple_maze import true_transitions
@@ -396,7 +402,7 @@ def main() -> None:
         "experiment": "exploration",
         "kind": "crar",
         "seed": args.seed,
-        "meta": {**meta, "wall_seconds": round(time.perf_counter() - run_start, 1), "segments": segments},
+        "meta": whole_run(meta, segments, time.perf_counter() - run_start),
         "transitions": args.transitions,
         "gradient_steps": args.gradient_steps,
         "top_rows": sorted(top_rows),

@@ -33,6 +33,7 @@ variant and measure, the mean and IQM over seeds with their 95 % stratified-boot
 
 import argparse
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +42,13 @@ from crar_envs import SimpleMazeEnv
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from examples.agents import make_model
-from examples.checkpoints import add_checkpoint_arguments, check_checkpoint_arguments, remove_checkpoint, train_offline
+from examples.checkpoints import (
+    add_checkpoint_arguments,
+    check_checkpoint_arguments,
+    remove_checkpoint,
+    train_offline,
+    whole_run,
+)
 from examples.cli import add_common_arguments, start_run
 from examples.records import run_metadata, write_json, write_summary
 from examples.stats import interval_estimates, measured_by_all
@@ -210,6 +217,7 @@ def main() -> None:
     out = start_run(args, QUICK, OUTPUT_DIR)
 
     meta = run_metadata()
+    run_start = time.perf_counter()
     results: dict[str, Any] = {
         **meta,
         "seed": args.seed,
@@ -253,6 +261,12 @@ def main() -> None:
         }
         print(name, {k: round(v, 3) for k, v in metrics.items()}, f"{seconds:.0f} s", flush=True)
     dataset.unlink()
+    if len(args.variants) == 1:  # a run that may have been cut into segments: its start, commits and wall time
+        segments = results["variants"][args.variants[0]]["segments"]
+        results |= whole_run(meta, segments, time.perf_counter() - run_start)
+        del results["segments"]  # they stay under the variant
+    else:
+        results["wall_seconds"] = round(time.perf_counter() - run_start, 1)
     write_json(out / "results.json", results)
     for name in args.variants:
         remove_checkpoint(out / "checkpoints" / name)

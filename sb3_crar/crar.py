@@ -611,9 +611,7 @@ class CRAR(ResumableOffPolicyAlgorithm):
             self._explorer = None  # rebuilt at the first exploring step
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
-    def _sample_action(
-        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """
         SB3's action choice, and with ``exploration="novelty"`` (after ``learning_starts``, on a non-empty replay
         buffer) the novelty planner's in the environments whose episode explores.

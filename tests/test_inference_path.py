@@ -106,7 +106,9 @@ def test_fused_model_step_only_where_it_applies(net_arch, make_crar):
     device = other.policy.device
     x, actions = th.randn(3, other.policy.latent_dim, device=device), th.tensor([0, 1, 0], device=device)
     with th.no_grad():
-        for got, expected in zip(other.policy.model_step(x, actions), unfused_model_step(other.policy, x, actions), strict=True):
+        for got, expected in zip(
+            other.policy.model_step(x, actions), unfused_model_step(other.policy, x, actions), strict=True
+        ):
             th.testing.assert_close(got, expected)
     obs = other.env.reset()  # type: ignore[union-attr]
     other.predict(obs, deterministic=True)  # plans through the heads (the fused step used to fail here)
