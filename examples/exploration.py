@@ -63,6 +63,7 @@ from examples.cli import add_common_arguments, start_run
 from examples.records import experiment_runs, run_metadata, write_json, write_summary
 from examples.simple_maze import true_transitions
 from examples.stats import compare_means, interval_estimates, mean_band, measures_table
+from sb3_crar import CRAR
 from sb3_crar.exploration import EpisodeMemory, novelty, novelty_plan
 from sb3_crar.metrics import encode_observations, predicted_next_states, transition_accuracy
 from sb3_crar.offline import collect_random_transitions
@@ -104,6 +105,28 @@ def run_episode(maze: SimpleMazeEnv, choose: Callable[[np.ndarray], int], steps:
         cells.append(tuple(info["agent_pos"]))
         observations.append(obs)
     return cells, observations  # type: ignore[return-value]
+
+
+def collect_restricted(model: CRAR, transitions: int, top_rows: set[int]) -> dict[str, int]:
+    """
+    Fill the agent's replay buffer with the experiment's data: random transitions from the doorway, none into the top
+    part (a transition into it is discarded and a new episode starts).
+
+    :param model: the agent, its buffer empty
+    :param transitions: transitions to keep
+    :param top_rows: the grid rows of the top part
+    :return: the environment steps taken and the transitions rejected
+    """
+    counts = {"steps": 0, "rejected": 0}
+
+    def accept(info: dict[str, Any]) -> bool:
+        counts["steps"] += 1
+        ok = info["agent_pos"][0] not in top_rows
+        counts["rejected"] += not ok
+        return ok
+
+    collect_random_transitions(model, transitions, accept=accept)
+    return counts
 
 
 def novelty_chooser(
@@ -309,15 +332,7 @@ def main() -> None:
 
     # 1. Data: random transitions, none into the top part.
     model = make_model(EXPLORATION, args.seed, args.transitions)
-    counts = {"steps": 0, "rejected": 0}
-
-    def accept(info: dict[str, Any]) -> bool:
-        counts["steps"] += 1
-        ok = info["agent_pos"][0] not in top_rows
-        counts["rejected"] += not ok
-        return ok
-
-    collect_random_transitions(model, args.transitions, accept=accept)
+    counts = collect_restricted(model, args.transitions, top_rows)
     buffer = model.replay_buffer
     assert buffer is not None
     size = buffer.size()

@@ -212,6 +212,9 @@ class NoveltyExploration:
 
     :param depth: length D of the searched action sequences (``n_actions ** depth`` predicted states a step)
     :param episode_fraction: probability that a training episode is a novelty episode, in [0, 1]
+    :param epsilon: probability that a step of a novelty episode takes a uniformly random action instead of the
+        planner's (the planner alone gets stuck where every predicted state is known: in the paper's exploration
+        setting, the planner with 0.1 of random actions reaches the most unseen cells, see ``docs/crar.md``)
     :param memory_size: observations of the replay buffer the novelty is measured against, and the most states of
         one episode kept (so that a step's cost does not grow with the buffer or the episode)
     :param refresh_interval: environment steps (summed over the environments) between two refreshes of the copy
@@ -222,6 +225,7 @@ class NoveltyExploration:
 
     depth: int = 3
     episode_fraction: float = 0.5
+    epsilon: float = 0.1
     memory_size: int = 1000
     refresh_interval: int = 1000
     along_path: bool = False
@@ -231,6 +235,7 @@ class NoveltyExploration:
         name = "exploration_kwargs[{!r}]".format
         check_int(name("depth"), self.depth, 1)
         check_real(name("episode_fraction"), self.episode_fraction, 0.0, 1.0)
+        check_real(name("epsilon"), self.epsilon, 0.0, 1.0)
         check_int(name("memory_size"), self.memory_size, 1)
         check_int(name("refresh_interval"), self.refresh_interval, 1)
         if not isinstance(self.along_path, (bool, np.bool_)):
@@ -350,6 +355,9 @@ class NoveltyExplorer:
             done = 0 if episode.encoded is None else episode.encoded.shape[0]
             new = self._encode(np.stack(episode.observations[done:]))
             episode.encoded = new if episode.encoded is None else th.cat([episode.encoded, new])
+            if np.random.rand() < self.settings.epsilon:  # NumPy's global generator, as SB3's epsilon-greedy
+                actions[env] = np.random.randint(self.copy.n_actions)  # type: ignore[arg-type]
+                continue
             root = episode.encoded[-1:]  # the environment's current observation is its episode's newest
             moves = np.array(episode.moves, dtype=np.int64).reshape(-1, 3)
             observed = ObservedTransitions(

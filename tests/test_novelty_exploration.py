@@ -17,10 +17,11 @@ from sb3_crar import CRAR
 from sb3_crar import exploration as exploration_module
 from sb3_crar.exploration import NoveltyExploration, _Episode
 
-#: A novelty run on CartPole: learning from step 100, a refresh every 50 steps, 16 known states from the buffer.
+#: A novelty run on CartPole: learning from step 100, every episode exploring with the planner's actions only, a
+#: refresh every 50 steps, 16 known states from the buffer.
 NOVELTY = dict(
     exploration="novelty",
-    exploration_kwargs=dict(depth=2, episode_fraction=1.0, memory_size=16, refresh_interval=50),
+    exploration_kwargs=dict(depth=2, episode_fraction=1.0, epsilon=0.0, memory_size=16, refresh_interval=50),
     buffer_size=2000,
     learning_starts=100,
     batch_size=8,
@@ -59,6 +60,7 @@ def planner_calls(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
         (dict(episode_fraction=-0.1), "exploration_kwargs['episode_fraction']: must be in [0.0, 1.0]"),
         (dict(episode_fraction=1.5), "exploration_kwargs['episode_fraction']: must be in [0.0, 1.0]"),
         (dict(episode_fraction=float("nan")), "exploration_kwargs['episode_fraction']"),
+        (dict(epsilon=1.01), "exploration_kwargs['epsilon']: must be in [0.0, 1.0]"),
         (dict(memory_size=0), "exploration_kwargs['memory_size']: must be an integer >= 1"),
         (dict(refresh_interval=0), "exploration_kwargs['refresh_interval']: must be an integer >= 1"),
         (dict(along_path="yes"), "exploration_kwargs['along_path']: must be True or False"),
@@ -104,6 +106,16 @@ def test_its_actions_are_taken_in_exploring_episodes_only(
     assert (actions[100:] == 1).all() and (actions[:100] == 0).sum() > 0  # random before learning_starts
     never = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.0}).learn(300)
     assert (never.replay_buffer.actions[100:300, 0, 0] == 0).all()  # type: ignore[union-attr]
+
+
+def test_epsilon_of_the_steps_are_random_in_exploring_episodes(
+    make_crar: Callable[..., CRAR], planner_calls: list[dict[str, Any]]
+) -> None:
+    model = novelty_model(make_crar, exploration_kwargs={"epsilon": 1.0}).learn(300)
+    assert planner_calls == []  # every step of the exploring episodes random
+    assert len(np.unique(model.replay_buffer.actions[100:300])) == 2  # type: ignore[union-attr]
+    novelty_model(make_crar, exploration_kwargs={"epsilon": 0.5}).learn(300)
+    assert 50 < len(planner_calls) < 150  # about half of the 200 exploring steps
 
 
 def test_a_share_of_the_episodes_explores(make_crar: Callable[..., CRAR], planner_calls: list[dict[str, Any]]) -> None:
@@ -166,7 +178,7 @@ def test_save_and_load_keep_the_option(make_crar: Callable[..., CRAR], tmp_path:
     loaded = CRAR.load(tmp_path / "novelty", env=model.get_env())
     assert loaded.exploration == "novelty"
     assert loaded._novelty == NoveltyExploration(
-        depth=2, episode_fraction=0.25, memory_size=16, refresh_interval=50, along_path=True
+        depth=2, episode_fraction=0.25, epsilon=0.0, memory_size=16, refresh_interval=50, along_path=True
     )
     assert loaded._explorer is None  # rebuilt at the next exploring step
     loaded.learn(100, reset_num_timesteps=False)

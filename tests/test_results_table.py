@@ -1020,3 +1020,14 @@ def test_per_seed_columns_are_in_seed_order(file: str, path: str) -> None:
     """The per-seed values that the docs print under "seed 0 / 1 / ..." (or "seed k" rows) are in seed order."""
     seeds = lookup(file, path)
     assert seeds == list(range(len(seeds)))
+
+
+def test_the_novelty_options_epsilon_is_justified_by_the_exploration_results() -> None:
+    """docs/crar.md's numbers for the random actions of ``exploration="novelty"``: results/exploration/summary.json."""
+    text = (ROOT / "docs" / "crar.md").read_text(encoding="utf-8")
+    summary = load("results/exploration/summary.json")
+    assert f"{len(summary['seeds'])} seeds, {summary['gradient_steps'][0] // 1000}k gradient steps" in text
+    for policy in ("novelty", "random", "novelty_epsilon"):
+        estimate = summary["policies"][policy]["top_cells_mean"]
+        low, high = estimate["mean_ci"]
+        assert f"{estimate['mean']:.2f} [{low:.2f}, {high:.2f}]" in text, policy
