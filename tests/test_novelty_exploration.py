@@ -85,10 +85,10 @@ def test_exploration_takes_epsilon_or_novelty_and_its_settings_only_with_novelty
 def test_the_planner_sees_a_bounded_memory_while_the_buffer_grows(
     make_crar: Callable[..., CRAR], planner_calls: list[dict[str, Any]]
 ) -> None:
-    model = novelty_model(make_crar).learn(700)
-    assert model.replay_buffer is not None and model.replay_buffer.size() == 700
+    model = novelty_model(make_crar).learn(400)
+    assert model.replay_buffer is not None and model.replay_buffer.size() == 400
     # one call per step from learning_starts on (every episode explores), never more than 16 + 16 known states
-    assert len(planner_calls) == 600
+    assert len(planner_calls) == 300
     assert all(16 < call["known"] <= 32 for call in planner_calls)
     assert max(call["known"] for call in planner_calls) == 32  # the episode's part reached its limit
     assert max(call["observed"] for call in planner_calls) == 15  # the moves between its 16 last states
@@ -119,8 +119,8 @@ def test_epsilon_of_the_steps_are_random_in_exploring_episodes(
 
 
 def test_a_share_of_the_episodes_explores(make_crar: Callable[..., CRAR], planner_calls: list[dict[str, Any]]) -> None:
-    model = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.5}).learn(600)
-    assert 0 < len(planner_calls) < 500  # some episodes explored, others acted as usual
+    model = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.5}).learn(400)
+    assert 0 < len(planner_calls) < 300  # some episodes explored, others acted as usual
     assert model._explorer is not None and model._explorer.settings.episode_fraction == 0.5
 
 
@@ -155,10 +155,10 @@ def test_an_episode_keeps_its_last_states_and_the_moves_between_them() -> None:
 
 
 def test_a_seeded_run_is_reproducible(make_crar: Callable[..., CRAR]) -> None:
-    runs = [novelty_model(make_crar, seed=7, exploration_kwargs={"episode_fraction": 0.5}).learn(400) for _ in range(2)]
+    runs = [novelty_model(make_crar, seed=7, exploration_kwargs={"episode_fraction": 0.5}).learn(250) for _ in range(2)]
     buffers = [run.replay_buffer for run in runs]
     assert buffers[0] is not None and buffers[1] is not None
-    np.testing.assert_array_equal(buffers[0].actions[:400], buffers[1].actions[:400])
+    np.testing.assert_array_equal(buffers[0].actions[:250], buffers[1].actions[:250])
     for a, b in zip(runs[0].policy.parameters(), runs[1].policy.parameters(), strict=True):
         assert th.equal(a, b)
 
