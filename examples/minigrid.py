@@ -449,6 +449,12 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
             "seeds": [int(run["seed"]) for run in mine],
             "final_return": interval_estimates([run["final"][algo] for run in mine], reps, seed),
             "train_seconds": [run["speed"]["train_seconds"] for run in mine],
+            # the final score with FINAL_EPSILON random actions (None for runs that predate it)
+            "final_return_epsilon": (
+                interval_estimates([run["final_epsilon"][algo] for run in mine], reps, seed)
+                if all("final_epsilon" in run for run in mine)
+                else None
+            ),
             # per seed, "reached / episodes" of the training episodes (None for runs that predate the count)
             "training_goal": [
                 f"{run['training']['episodes_reaching_goal']}/{run['training']['episodes']}" if "training" in run else None
@@ -481,15 +487,17 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         f"{summary['env_id']}, {summary['timesteps']} environment steps: mean return of {summary['final_episodes']} "
         "deterministic episodes after training, mean and IQM over seeds with 95 % stratified-bootstrap intervals.",
         "",
-        "| algorithm | seeds | final return: mean | IQM | training time (s), mean | training episodes reaching the goal |",
-        "|---|---|---|---|---|---|",
+        f"| algorithm | seeds | final return: mean | IQM | with epsilon {FINAL_EPSILON}: mean | training time (s), mean "
+        "| training episodes reaching the goal |",
+        "|---|---|---|---|---|---|---|",
     ]
     for algo, entry in summary["algos"].items():
-        est = entry["final_return"]
+        est, noisy = entry["final_return"], entry.get("final_return_epsilon")
         reached = ", ".join("-" if count is None else count for count in entry.get("training_goal", []))
         lines.append(
             f"| {algo} | {len(entry['seeds'])} ({', '.join(map(str, entry['seeds']))}) | {interval_text(est, 'mean', 3)} | "
-            f"{interval_text(est, 'iqm', 3)} | {np.mean(entry['train_seconds']):.0f} | {reached} |"
+            f"{interval_text(est, 'iqm', 3)} | {'-' if noisy is None else interval_text(noisy, 'mean', 3)} | "
+            f"{np.mean(entry['train_seconds']):.0f} | {reached} |"
         )
     lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
     return "\n".join(lines)

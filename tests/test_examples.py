@@ -472,10 +472,20 @@ def test_minigrid_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
     pytest.importorskip("yaml")
     args = ["--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100"]
     args += ["--buffer-size", "200", "--eval-freq", "100", "--eval-episodes", "1", "--final-episodes", "2"]
-    run_example("minigrid", "--threads", "1", *args, "--output-dir", str(tmp_path))
+    run_example("minigrid", "--threads", "1", *args, "--algo", "crar", "crar_novelty", "dqn", "--output-dir", str(tmp_path))
     folder = tmp_path / "runs" / "MiniGrid-Empty-5x5-v0"
+    novelty = json.loads((folder / "crar_novelty_seed0.json").read_text())
+    assert novelty["settings"]["novelty"] == {
+        "depth": 3,
+        "episode_fraction": 0.5,
+        "memory_size": 1000,
+        "refresh_interval": 1000,
+    }
+    assert set(novelty["final_epsilon"]) == {"epsilon", "crar_novelty"} and novelty["final_epsilon"]["epsilon"] == 0.05
+    (folder / "crar_novelty_seed0.json").unlink()  # the aggregation below compares CRAR with DQN
     for algo in ("crar", "dqn"):
         result = json.loads((folder / f"{algo}_seed0.json").read_text())
+        assert 0.0 <= result["final_epsilon"][algo] <= 1.0
         assert result["experiment"] == "minigrid" and result["kind"] == algo and result["seed"] == 0
         assert {"argv", "commit", "machine"} <= set(result["meta"]) and "--timesteps" in result["meta"]["argv"]
         assert set(result["final"]) == {algo} and 0.0 <= result["final"][algo] <= 1.0
@@ -501,6 +511,9 @@ def test_minigrid_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
     (comparison,) = summary["comparisons"]
     assert comparison["baseline"] == "dqn" and not comparison["separate"] and "not testable" in comparison["sentence"]
     assert "| dqn | 2 (0, 1) |" in completed.stdout and (tmp_path / "summary" / "returns.png").stat().st_size > 0
+    assert summary["algos"]["crar"]["final_return_epsilon"]["values"] == [
+        json.loads((folder / "crar_seed0.json").read_text())["final_epsilon"]["crar"]
+    ]
 
 
 @pytest.mark.slow

@@ -1031,3 +1031,26 @@ def test_the_novelty_options_epsilon_is_justified_by_the_exploration_results() -
         estimate = summary["policies"][policy]["top_cells_mean"]
         low, high = estimate["mean_ci"]
         assert f"{estimate['mean']:.2f} [{low:.2f}, {high:.2f}]" in text, policy
+
+
+def test_the_catchers_15k_losses_in_the_docs_are_those_of_their_run() -> None:
+    """docs/results.md's "first 10 logged intervals -> the last 10" of each loss: results/stop_gradient/catcher_15k.json."""
+    import numpy as np
+
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    losses = load(DEFAULT_CATCHER)["losses"]
+    symbols = {
+        "loss": "total",
+        "mf_loss": "L_mf",
+        "transition_loss": "L_τ",
+        "reward_loss": "L_ρ",
+        "discount_loss": "L_g",
+        "random_pairs_loss": "L_d1",
+        "successive_pairs_loss": "L′_d1",
+    }
+    for key, symbol in symbols.items():
+        first, last = (
+            np.format_float_positional(losses[key][end], precision=2, unique=False, fractional=False)
+            for end in ("first", "last")
+        )
+        assert f"{symbol} {first} → {last}" in text, (symbol, first, last)
