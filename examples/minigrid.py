@@ -370,6 +370,12 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     # the goal?
     episode_returns = np.concatenate([np.asarray(r, dtype=float) for r in env.env_method("get_episode_rewards")])
     training = {"episodes": len(episode_returns), "episodes_reaching_goal": int(np.sum(episode_returns > 0))}
+    explorer = getattr(model, "_explorer", None)
+    if explorer is not None:  # crar_novelty: the episodes begun after learning_starts, and those that explored
+        training |= {
+            "episodes_after_learning_starts": explorer.episodes_started,
+            "novelty_episodes": explorer.episodes_explored,
+        }
     final = {algo: mean_return(model, eval_env, args.final_episodes)}
     final_epsilon = {algo: mean_return(model, eval_env, args.final_episodes, FINAL_EPSILON, seed)}
     meta["wall_seconds"] = round(time.perf_counter() - start, 1)

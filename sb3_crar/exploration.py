@@ -308,6 +308,9 @@ class NoveltyExplorer:
         self.steps_to_refresh = 0
         self.explores = np.zeros(n_envs, dtype=bool)
         self.episodes: list[_Episode | None] = [None] * n_envs
+        #: episodes begun since the explorer was built, and how many of them explored
+        self.episodes_started = 0
+        self.episodes_explored = 0
 
     def _encode(self, observations: np.ndarray) -> th.Tensor:
         tensor, _ = self.copy.obs_to_tensor(observations)  # type: ignore[operator]
@@ -337,6 +340,8 @@ class NoveltyExplorer:
         :param observation: the episode's first observation
         """
         self.explores[env] = np.random.rand() < self.settings.episode_fraction
+        self.episodes_started += 1
+        self.episodes_explored += int(self.explores[env])
         self.episodes[env] = _Episode(observation, self.settings.memory_size) if self.explores[env] else None
 
     def act(self, actions: np.ndarray) -> np.ndarray:
