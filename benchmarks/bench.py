@@ -58,6 +58,7 @@ from benchmarks.memory import FULL_BUFFER_TRANSITIONS, bench_memory, markdown_me
 from benchmarks.planning import bench_planning, markdown_planning
 from benchmarks.step import DEVICES, bench_gradient_steps, markdown_table
 from benchmarks.throughput import bench_throughput, markdown_throughput
+from examples.records import git_commit
 from sb3_crar import CRAR
 
 #: The README's targets, by key. Checked (not asserted) at the end of the report, see :func:`evaluate_targets`.
@@ -263,7 +264,7 @@ def markdown(results: dict[str, Any]) -> str:
     lines = [
         "# sb3-crar benchmark" + (" (quick mode)" if meta["quick"] else ""),
         "",
-        f"- Command: `{meta['command']}`",
+        f"- Command: `{meta['command']}`" + (f", at commit `{meta['commit']}`" if meta.get("commit") else ""),
         f"- Machine: {machine['cpu']}, {machine['cpu_count']} logical CPUs, {machine['memory_total']} RAM, "
         f"{machine['platform']}, load average at start {machine['load_average_at_start']}",
         f"- Python {machine['python']}, torch {machine['torch']}, stable-baselines3 {machine['stable_baselines3']}, "
@@ -359,6 +360,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     results: dict[str, Any] = {
         "meta": {
             "command": shlex.join(["python", "-m", "benchmarks.bench", *argv_used]),
+            "commit": git_commit(),  # the measured tree (+dirty: with uncommitted changes)
             "python_executable": sys.executable,
             "quick": args.quick,
             "threads": args.threads,
