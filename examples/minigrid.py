@@ -422,7 +422,8 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
     Statistics over the seeds present in one environment's folder of run files: per algorithm, the final return's
     mean and IQM with 95 % stratified-bootstrap intervals (rliable) and the training time; CRAR against each other
     algorithm (probability of improvement, whether the mean intervals separate); per evaluation, the mean return with
-    its interval (:func:`examples.stats.mean_band`).
+    its interval (:func:`examples.stats.mean_band`). ``crar_novelty``, where present, is compared with every agent
+    but CRAR too.
 
     :param folder: ``<output-dir>/runs/<env>``
     :param output_dir: where ``summary.json``, ``summary.md`` and ``returns.png`` go
@@ -472,13 +473,16 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
             curves = np.array([[row[algo] for row in run["history"]] for run in mine])
             entry["curve"] = {"timesteps": steps, **mean_band(curves, reps, seed)}
         summary["algos"][algo] = entry
-    crar = summary["algos"].get("crar")
-    for other in (algo for algo in summary["algos"] if crar is not None and algo != "crar"):
-        a, b = crar["final_return"], summary["algos"][other]["final_return"]
-        row = compare_means("crar", a, other, b, "final return", reps, seed, digits=3)
-        row["train_time_ratio"] = float(np.mean(crar["train_seconds"]) / np.mean(summary["algos"][other]["train_seconds"]))
-        row["sentence"] += f"; training time crar / {other} {row['train_time_ratio']:.2f}"
-        summary["comparisons"].append(row)
+    # CRAR against each other agent, and CRAR with novelty exploration against each other agent
+    for reference in (algo for algo in ("crar", "crar_novelty") if algo in summary["algos"]):
+        ours = summary["algos"][reference]
+        skip = {"crar", "crar_novelty"} if reference == "crar" else {reference}
+        for other in (algo for algo in summary["algos"] if algo not in skip):
+            a, b = ours["final_return"], summary["algos"][other]["final_return"]
+            row = compare_means(reference, a, other, b, "final return", reps, seed, digits=3)
+            row["train_time_ratio"] = float(np.mean(ours["train_seconds"]) / np.mean(summary["algos"][other]["train_seconds"]))
+            row["sentence"] += f"; training time {reference} / {other} {row['train_time_ratio']:.2f}"
+            summary["comparisons"].append(row)
     write_summary(output_dir, summary, summary_markdown(summary))
     plot_returns(summary, output_dir / "returns.png")
     return summary
