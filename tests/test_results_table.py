@@ -1054,3 +1054,31 @@ def test_the_catchers_15k_losses_in_the_docs_are_those_of_their_run() -> None:
             for end in ("first", "last")
         )
         assert f"{symbol} {first} → {last}" in text, (symbol, first, last)
+
+
+def test_the_novelty_options_cost_in_the_docs_is_the_benchmarks() -> None:
+    """docs/results.md's cost of ``exploration="novelty"``: benchmarks/results/exploration/bench.json."""
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    section = load("benchmarks/results/exploration/bench.json")["exploration"]
+    small, large = sorted(int(size) for size in section["novelty_over_epsilon"])
+    ratio = section["novelty_over_epsilon"]
+    assert f"costs {ratio[str(small)]:.2f} times" in text and f"buffer of {small} transitions" in text
+    assert f"and {ratio[str(large)]:.2f} times with {large}" in text
+    assert f"the novelty step with the larger buffer costs {section['novelty_large_over_small']:.2f} times" in text
+
+
+def test_the_doorkey_pilot_in_the_docs_is_its_run_file() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    run = load("results/minigrid_novelty_pilot/runs/MiniGrid-DoorKey-5x5-v0/crar_novelty_seed0.json")
+    assert run["meta"]["commit"] == "d7ab277" and "at `d7ab277`" in text
+    final, noisy = run["final"]["crar_novelty"], run["final_epsilon"]["crar_novelty"]
+    assert f"final return {final:.3f}, with epsilon 0.05 {noisy:.3f}" in text
+    assert all(row["crar_novelty"] == 0 for row in run["history"]) and len(run["history"]) == 10
+    training = run["training"]
+    assert f"{training['episodes_reaching_goal']} of its {training['episodes']} training episodes" in text
+    baseline = [load(f"results/minigrid/runs/MiniGrid-DoorKey-5x5-v0/crar_seed{seed}.json")["training"] for seed in (1, 2)]
+    assert baseline[0]["episodes"] == baseline[1]["episodes"]
+    reached = (
+        f"{baseline[0]['episodes_reaching_goal']} and {baseline[1]['episodes_reaching_goal']} of {baseline[0]['episodes']}"
+    )
+    assert f"against {reached} for epsilon-greedy CRAR in seeds 1 and 2" in text
