@@ -1082,3 +1082,15 @@ def test_the_doorkey_pilot_in_the_docs_is_its_run_file() -> None:
         f"{baseline[0]['episodes_reaching_goal']} and {baseline[1]['episodes_reaching_goal']} of {baseline[0]['episodes']}"
     )
     assert f"against {reached} for epsilon-greedy CRAR in seeds 1 and 2" in text
+
+
+def test_the_seed1_rerun_in_the_docs_is_its_file() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    rerun = load("results/simple_maze_quick_seed1_rerun/results.json")["variants"]["crar"]
+    kept = load("results/simple_maze_quick_seed1/results.json")["variants"]["crar"]
+    expected = (
+        f"trustworthiness {rerun['trustworthiness']:.3f} ({kept['trustworthiness']:.3f} in its file), transition accuracy "
+        f"{rerun['transition_accuracy']:.3f} ({kept['transition_accuracy']:.3f}) and spread {rerun['spread']:.3f} "
+        f"({kept['spread']:.3f})"
+    )
+    assert expected in text
