@@ -97,7 +97,9 @@ def run_arm(arm: str, pretrained: Path, buffer: Path, seed: int, args: argparse.
     :return: the arm's result
     """
     epsilon = {"novelty": args.epsilon, "epsilon": args.epsilon, "random": 1.0}[arm]
-    novelty = {"exploration": "novelty", "exploration_kwargs": {"episode_fraction": 1.0}} if arm == "novelty" else {}
+    novelty: dict[str, Any] = (
+        {"exploration": "novelty", "exploration_kwargs": {"episode_fraction": 1.0}} if arm == "novelty" else {}
+    )
     env = make_vec_env(SimpleMazeEnv, n_envs=1, seed=seed)
     model = CRAR.load(
         pretrained,

@@ -87,7 +87,7 @@ def test_the_incomplete_list_names_committed_files() -> None:
 
 
 def test_a_record_without_a_field_fails() -> None:
-    complete = {
+    complete: dict[str, dict[str, Any]] = {
         "meta": {
             "argv": ["python", "-m", "examples.catcher"],
             "commit": "5d5e182",
