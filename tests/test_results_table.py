@@ -1094,3 +1094,19 @@ def test_the_seed1_rerun_in_the_docs_is_its_file() -> None:
         f"({kept['spread']:.3f})"
     )
     assert expected in text
+
+
+def test_the_doorkey_novelty_run_in_the_docs_is_its_run_file() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    run = load("results/minigrid_novelty/runs/MiniGrid-DoorKey-5x5-v0/crar_novelty_seed0.json")
+    assert run["settings"]["novelty"] == {"depth": 3, "episode_fraction": 0.5, "memory_size": 1000, "refresh_interval": 1000}
+    final, noisy = run["final"]["crar_novelty"], run["final_epsilon"]["crar_novelty"]
+    assert f"final return {final:.3f} (with epsilon 0.05: {noisy:.3f}), 0.000 at each evaluation" in text
+    assert all(row["crar_novelty"] == 0 for row in run["history"])
+    t = run["training"]
+    assert f"{t['episodes_reaching_goal']} of its {t['episodes']} training episodes reached the goal" in text
+    assert (
+        f"{t['novelty_episodes']} of the {t['episodes_after_learning_starts']} begun after `learning_starts` explored" in text
+    )
+    assert f"Training took {run['speed']['train_seconds']:.0f} s" in text
+    assert f"({t['episodes_reaching_goal']} against 11 and 14 per run" in text
