@@ -30,7 +30,6 @@ INCOMPLETE: dict[str, str] = {
     "results/exploration_100k/runs/crar_seed0.json": "segments without machine; the top's start is the last segment's",
     "results/simple_maze_100k_interpretability/results.json": "segments without machine; the top's start is the first "
     "segment's but no list of commits",
-    "results/transfer_quick/results.json": "no argv, no start, machine without CPU model (rerun: #31)",
 }
 
 

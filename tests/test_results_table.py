@@ -1110,3 +1110,16 @@ def test_the_doorkey_novelty_run_in_the_docs_is_its_run_file() -> None:
     )
     assert f"Training took {run['speed']['train_seconds']:.0f} s" in text
     assert f"({t['episodes_reaching_goal']} against 11 and 14 per run" in text
+
+
+def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    run = load("results/transfer_quick/runs/transfer_seed0.json")
+    fit, summary = run["fit"], run["summary"]
+    assert f"held-out MSE {fit['val_mse_before']:.3f} → {fit['val_mse_after']:.4f}" in text
+    assert f"target variance of {fit['targets_variance']:.2f}" in text
+    assert (
+        f"{summary['without_after_switch']:.2f} catch rate without the procedure and {summary['with_after_switch']:.2f} "
+        f"with it, the phase-1 agent's {summary['before_switch']:.2f}; at the end {summary['without_end']:.2f} and "
+        f"{summary['with_end']:.2f}"
+    ) in text
