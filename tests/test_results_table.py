@@ -1123,3 +1123,21 @@ def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
         f"with it, the phase-1 agent's {summary['before_switch']:.2f}; at the end {summary['without_end']:.2f} and "
         f"{summary['with_end']:.2f}"
     ) in text
+
+
+def test_the_online_exploration_run_in_the_docs_is_its_run_file() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    run = load("results/exploration_online/runs/online_seed0.json")
+    arms = run["arms"]
+    assert run["gradient_steps"] == 5000 and run["max_steps"] == 20000 and arms["novelty"]["cells"] == 31
+    assert f"visited every cell after {arms['novelty']['steps_to_all_cells']} steps" in text
+    assert f"the random walk after {arms['random']['steps_to_all_cells']}" in text
+    assert arms["epsilon"]["steps_to_all_cells"] is None
+    assert f"random actions had visited {arms['epsilon']['cells_visited']} when the 20000 steps ran out" in text
+    novelty, walk = arms["novelty"]["cells_visited_by_step"], arms["random"]["cells_visited_by_step"]
+    assert (
+        f"{novelty[0]}, {novelty[1]}, {novelty[2]} with the option; {walk[0]}, {walk[1]}, {walk[2]} by the random walk" in text
+    )
+    every = arms["novelty"]["curve_every"]
+    assert all(count == 26 for count in novelty[2:19]) and all(count == 29 for count in novelty[20:]) and every == 50
+    assert "stays on 26 cells from step 150 to about 1000 and on 29 from about 1000 to 1900" in text
