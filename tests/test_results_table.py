@@ -1096,20 +1096,35 @@ def test_the_seed1_rerun_in_the_docs_is_its_file() -> None:
     assert expected in text
 
 
-def test_the_doorkey_novelty_run_in_the_docs_is_its_run_file() -> None:
+def test_the_doorkey_novelty_runs_in_the_docs_are_their_run_files() -> None:
     text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
-    run = load("results/minigrid_novelty/runs/MiniGrid-DoorKey-5x5-v0/crar_novelty_seed0.json")
-    assert run["settings"]["novelty"] == {"depth": 3, "episode_fraction": 0.5, "memory_size": 1000, "refresh_interval": 1000}
-    final, noisy = run["final"]["crar_novelty"], run["final_epsilon"]["crar_novelty"]
-    assert f"final return {final:.3f} (with epsilon 0.05: {noisy:.3f}), 0.000 at each evaluation" in text
-    assert all(row["crar_novelty"] == 0 for row in run["history"])
-    t = run["training"]
-    assert f"{t['episodes_reaching_goal']} of its {t['episodes']} training episodes reached the goal" in text
+    runs = [load(f"results/minigrid_novelty/runs/MiniGrid-DoorKey-5x5-v0/crar_novelty_seed{seed}.json") for seed in (0, 1)]
+    for run in runs:
+        assert run["settings"]["novelty"] == {
+            "depth": 3,
+            "episode_fraction": 0.5,
+            "memory_size": 1000,
+            "refresh_interval": 1000,
+        }
+        assert all(row["crar_novelty"] == 0 for row in run["history"])
+    final = [f"{run['final']['crar_novelty']:.3f}" for run in runs]
+    noisy = [f"{run['final_epsilon']['crar_novelty']:.3f}" for run in runs]
     assert (
-        f"{t['novelty_episodes']} of the {t['episodes_after_learning_starts']} begun after `learning_starts` explored" in text
+        f"return {final[0]} and {final[1]} (with epsilon 0.05: {noisy[0]} and {noisy[1]}), 0.000 at every evaluation" in text
     )
-    assert f"Training took {run['speed']['train_seconds']:.0f} s" in text
-    assert f"({t['episodes_reaching_goal']} against 11 and 14 per run" in text
+    t = [run["training"] for run in runs]
+    assert (
+        t[0]["episodes"] == t[1]["episodes"]
+        and t[0]["episodes_after_learning_starts"] == t[1]["episodes_after_learning_starts"]
+    )
+    reached = f"{t[0]['episodes_reaching_goal']} and {t[1]['episodes_reaching_goal']}"
+    assert f"{reached} of their {t[0]['episodes']} training episodes reached the goal" in text
+    explored = (
+        f"{t[0]['novelty_episodes']} and {t[1]['novelty_episodes']} of the {t[0]['episodes_after_learning_starts']} begun"
+    )
+    assert explored in text
+    seconds = " and ".join(f"{run['speed']['train_seconds']:.0f}" for run in runs)
+    assert f"Training took {seconds} s" in text and f"({reached} against 11 and 14 per run" in text
 
 
 def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
