@@ -550,8 +550,10 @@ def parse_setting(parser: argparse.ArgumentParser, item: str) -> tuple[str, Any]
     import ast
 
     key, sep, value = item.partition("=")
+    if not sep:
+        parser.error(f"--novelty: KEY=VALUE expected, got {item!r}")
     try:
-        return key, ast.literal_eval(value) if sep else parser.error(f"--novelty: KEY=VALUE expected, got {item!r}")
+        return key, ast.literal_eval(value)
     except (ValueError, SyntaxError):
         parser.error(f"--novelty {item}: the value must be a Python literal")
 
