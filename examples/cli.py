@@ -4,6 +4,7 @@ script has them.
 """
 
 import argparse
+import ast
 from pathlib import Path
 from typing import Any
 
@@ -72,3 +73,24 @@ def set_threads(threads: int) -> None:
     """
     if threads > 0:
         th.set_num_threads(threads)
+
+
+def parse_settings(parser: argparse.ArgumentParser, flag: str, items: list[str]) -> dict[str, Any]:
+    """
+    Settings given as ``KEY=VALUE`` on the command line (e.g. ``--novelty episode_fraction=0.25 along_path=True``).
+
+    :param parser: for the error
+    :param flag: the flag the items came with, for the error
+    :param items: the items, each ``KEY=VALUE`` with the value a Python literal (``0.25``, ``True``)
+    :return: the settings, by key
+    """
+    settings: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"{flag}: KEY=VALUE expected, got {item!r}")
+        try:
+            settings[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            parser.error(f"{flag} {item}: the value must be a Python literal")
+    return settings

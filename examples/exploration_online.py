@@ -12,7 +12,7 @@ Beyond the paper: its exploration setting (``examples.exploration``) continued o
 
    - ``novelty``: ``exploration="novelty"`` with every episode exploring (``episode_fraction=1``; the maze has no
      reward, so there is nothing to exploit) and the default settings otherwise (depth 3, 1000 known states of the
-     buffer, a refresh every 1000 steps);
+     buffer, a refresh every 1000 steps, 0.1 random actions), changed by ``--novelty KEY=VALUE``;
    - ``epsilon``: the agent's greedy actions with a uniformly random one with probability ``--epsilon``;
    - ``random``: uniformly random actions (epsilon 1), the agent learning as in the other arms.
 
@@ -21,7 +21,8 @@ Beyond the paper: its exploration setting (``examples.exploration``) continued o
 
 One result file per seed, ``<output-dir>/runs/online_seed<k>.json``; ``--aggregate`` writes ``summary.json`` and
 ``summary.md`` (per arm, the steps to visit every cell: mean over seeds with a 95 % stratified-bootstrap interval,
-rliable, with runs that never did counted at ``--max-steps``)::
+rliable, with runs that never did counted at the cap; runs of different ``--max-steps`` are compared at the
+smallest, see :func:`aggregate_runs`)::
 
     python -m examples.exploration_online --seed 0 --threads 1
     python -m examples.exploration_online --quick                  # 500 gradient steps, 600 online steps at most
@@ -39,7 +40,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from examples.agents import make_model
-from examples.cli import add_common_arguments, start_run
+from examples.cli import add_common_arguments, parse_settings, start_run
 from examples.exploration import collect_restricted
 from examples.records import experiment_runs, run_metadata, write_json, write_summary
 from examples.stats import interval_estimates, interval_text
@@ -85,6 +86,14 @@ class Coverage(BaseCallback):
         return True
 
 
+def novelty_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """
+    :param args: the command-line settings
+    :return: the ``exploration_kwargs`` of the ``novelty`` arm: every episode exploring, changed by ``--novelty``
+    """
+    return {"episode_fraction": 1.0, **args.novelty}
+
+
 def run_arm(arm: str, pretrained: Path, buffer: Path, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """
     One arm of the online phase, from the pretrained agent and its buffer.
@@ -98,7 +107,7 @@ def run_arm(arm: str, pretrained: Path, buffer: Path, seed: int, args: argparse.
     """
     epsilon = {"novelty": args.epsilon, "epsilon": args.epsilon, "random": 1.0}[arm]
     novelty: dict[str, Any] = (
-        {"exploration": "novelty", "exploration_kwargs": {"episode_fraction": 1.0}} if arm == "novelty" else {}
+        {"exploration": "novelty", "exploration_kwargs": novelty_settings(args)} if arm == "novelty" else {}
     )
     env = make_vec_env(SimpleMazeEnv, n_envs=1, seed=seed)
     model = CRAR.load(
@@ -127,28 +136,45 @@ def run_arm(arm: str, pretrained: Path, buffer: Path, seed: int, args: argparse.
     }
 
 
-def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
+def censor(steps: int | None, cap: int) -> int | None:
     """
+    :param steps: the environment steps a run took (None: not within its own ``--max-steps``)
+    :param cap: the common cap, at most the run's ``--max-steps``
+    :return: ``steps`` if within ``cap``, else None
+    """
+    return steps if steps is not None and steps <= cap else None
+
+
+def aggregate_runs(folder: Path, reps: int = 2000, seed: int = 0, max_steps: int | None = None) -> dict[str, Any]:
+    """
+    Runs of different ``--max-steps`` are compared at the smallest: a run with a larger cap counts as not having
+    visited every cell if it took more steps than that. This is what a run with the smaller cap would have given:
+    the arms' exploration rates and learning rate are constant, and the other setting the cap changes, the replay
+    buffer's size (``--transitions`` plus the cap), only adds room the smaller run never fills, so a run's first
+    steps do not depend on its cap.
+
     :param folder: the experiment's folder (its ``runs/``)
     :param reps: bootstrap replications
     :param seed: seed of the bootstrap
+    :param max_steps: the common cap (None: the smallest ``--max-steps`` of the runs; no larger than it)
     :return: the summary (also written to ``folder``)
     """
     runs = experiment_runs(folder, "exploration_online")
-    max_steps = {run["max_steps"] for run in runs}
-    if len(max_steps) > 1:
-        raise SystemExit(f"{folder} mixes runs of different --max-steps: {sorted(max_steps)}")
-    cap = max_steps.pop()
+    smallest = min(run["max_steps"] for run in runs)
+    cap = smallest if max_steps is None else max_steps
+    if not 0 < cap <= smallest:
+        raise SystemExit(f"max_steps: at most the runs' smallest --max-steps ({smallest}), got {cap}")
     summary: dict[str, Any] = {
         "max_steps": cap,
+        "max_steps_of_runs": [run["max_steps"] for run in runs],
         "gradient_steps": sorted({run["gradient_steps"] for run in runs}),
         "seeds": [run["seed"] for run in runs],
         "runs": [{"file": run["file"], "argv": run["meta"]["argv"], "commit": run["meta"]["commit"]} for run in runs],
         "arms": {},
     }
-    for arm in ARMS:
-        steps = [run["arms"][arm]["steps_to_all_cells"] for run in runs]
-        top = [run["arms"][arm]["steps_to_all_top_cells"] for run in runs]
+    for arm in (arm for arm in ARMS if all(arm in run["arms"] for run in runs)):
+        steps = [censor(run["arms"][arm]["steps_to_all_cells"], cap) for run in runs]
+        top = [censor(run["arms"][arm]["steps_to_all_top_cells"], cap) for run in runs]
         summary["arms"][arm] = {
             "steps_to_all_cells": steps,
             "steps_to_all_top_cells": top,
@@ -182,14 +208,25 @@ def main() -> None:
     parser.add_argument("--gradient-steps", type=int, default=5000, help="offline gradient steps before going online")
     parser.add_argument("--transitions", type=int, default=EXPLORATION.run["transitions"])
     parser.add_argument("--max-steps", type=int, default=20_000, help="online environment steps at most, per arm")
+    parser.add_argument(
+        "--aggregate-max-steps", type=int, default=None, help="with --aggregate: the common cap (default: the runs' smallest)"
+    )
     parser.add_argument("--epsilon", type=float, default=0.1, help="random-action probability of the epsilon arm")
     parser.add_argument("--top-rows", type=int, nargs="+", default=[1, 2], help="grid rows of the unexplored top part")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS))
+    parser.add_argument(
+        "--novelty",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="the novelty arm's exploration_kwargs changed from episode_fraction=1 and the defaults (e.g. epsilon=0.3)",
+    )
     add_common_arguments(parser, OUTPUT_DIR, threads=0, quick=f"{QUICK}")
     args = parser.parse_args()
+    args.novelty = parse_settings(parser, "--novelty", args.novelty)
     if args.aggregate is not None:
-        print(aggregate_runs(args.aggregate)["markdown"])
+        print(aggregate_runs(args.aggregate, max_steps=args.aggregate_max_steps)["markdown"])
         return
     out = start_run(args, QUICK, OUTPUT_DIR)
     meta = run_metadata()
@@ -220,6 +257,7 @@ def main() -> None:
         "offline_seconds": round(offline_seconds, 1),
         "max_steps": args.max_steps,
         "top_rows": sorted(args.top_rows),
+        "novelty_settings": novelty_settings(args),
         "arms": arms,
     }
     write_json(out / "runs" / f"online_seed{args.seed}.json", result)

@@ -54,7 +54,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
 
-from examples.cli import add_common_arguments, set_threads
+from examples.cli import add_common_arguments, parse_settings, set_threads
 from examples.records import experiment_runs, run_metadata, write_json, write_summary
 from examples.stats import compare_means, interval_estimates, interval_text, mean_band
 from sb3_crar import CRAR
@@ -467,6 +467,14 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
                 f"{run['training']['episodes_reaching_goal']}/{run['training']['episodes']}" if "training" in run else None
                 for run in mine
             ],
+            # the share of the training episodes that reached the goal, over seeds (None for runs that predate it)
+            "training_goal_share": (
+                interval_estimates(
+                    [run["training"]["episodes_reaching_goal"] / run["training"]["episodes"] for run in mine], reps, seed
+                )
+                if all("training" in run for run in mine)
+                else None
+            ),
         }
         steps = [row["timesteps"] for row in mine[0]["history"]]
         if steps and all([row["timesteps"] for row in run["history"]] == steps for run in mine):
@@ -498,16 +506,17 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         "deterministic episodes after training, mean and IQM over seeds with 95 % stratified-bootstrap intervals.",
         "",
         f"| algorithm | seeds | final return: mean | IQM | with epsilon {FINAL_EPSILON}: mean | training time (s), mean "
-        "| training episodes reaching the goal |",
-        "|---|---|---|---|---|---|---|",
+        "| training episodes reaching the goal | their share: mean |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for algo, entry in summary["algos"].items():
-        est, noisy = entry["final_return"], entry.get("final_return_epsilon")
+        est, noisy, share = entry["final_return"], entry.get("final_return_epsilon"), entry.get("training_goal_share")
         reached = ", ".join("-" if count is None else count for count in entry.get("training_goal", []))
+        shared = "-" if share is None else interval_text(share, "mean", 3)
         lines.append(
             f"| {algo} | {len(entry['seeds'])} ({', '.join(map(str, entry['seeds']))}) | {interval_text(est, 'mean', 3)} | "
             f"{interval_text(est, 'iqm', 3)} | {'-' if noisy is None else interval_text(noisy, 'mean', 3)} | "
-            f"{np.mean(entry['train_seconds']):.0f} | {reached} |"
+            f"{np.mean(entry['train_seconds']):.0f} | {reached} | {shared} |"
         )
     lines += ["", *[f"- {row['sentence']}" for row in summary["comparisons"]], ""]
     return "\n".join(lines)
@@ -541,23 +550,6 @@ def plot_returns(summary: dict[str, Any], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def parse_setting(parser: argparse.ArgumentParser, item: str) -> tuple[str, Any]:
-    """
-    :param parser: for the error
-    :param item: ``KEY=VALUE``, the value a Python literal (``0.25``, ``True``)
-    :return: the key and the value
-    """
-    import ast
-
-    key, sep, value = item.partition("=")
-    if not sep:
-        parser.error(f"--novelty: KEY=VALUE expected, got {item!r}")
-    try:
-        return key, ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        parser.error(f"--novelty {item}: the value must be a Python literal")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", nargs="+", default=[ENVS[0]], help=f"MiniGrid ids (default {ENVS[0]}; the zoo has {ENVS})")
@@ -583,7 +575,7 @@ def main() -> None:
     add_common_arguments(parser, "results/minigrid")
     args = parser.parse_args()
     args.output_dir = Path(args.output_dir)
-    args.novelty = dict(parse_setting(parser, item) for item in args.novelty)
+    args.novelty = parse_settings(parser, "--novelty", args.novelty)
     if args.aggregate is not None:
         print(summary_markdown(aggregate_runs(args.aggregate, args.output_dir)))
         return

@@ -221,6 +221,10 @@ class NoveltyExploration:
         and of the sample
     :param along_path: score a sequence by its most novel predicted state instead of its last one
     :param max_nodes: the most predicted states of one search (``n_actions ** depth`` above it is refused)
+    :param random_ties: break ties between first actions of equal best novelty uniformly at random instead of to the
+        smallest action. Where every searched state is known (every novelty 0: each sequence follows moves the
+        episode really made), the step is then a random one; with ties to the smallest action the planner repeats
+        that action, which in a maze can be a bump into a wall, until an ``epsilon`` step moves it on.
     """
 
     depth: int = 3
@@ -230,6 +234,7 @@ class NoveltyExploration:
     refresh_interval: int = 1000
     along_path: bool = False
     max_nodes: int = 10_000
+    random_ties: bool = False
 
     def __post_init__(self) -> None:
         name = "exploration_kwargs[{!r}]".format
@@ -241,6 +246,8 @@ class NoveltyExploration:
         if not isinstance(self.along_path, (bool, np.bool_)):
             raise ValueError(f"{name('along_path')}: must be True or False, got {self.along_path!r}")
         check_int(name("max_nodes"), self.max_nodes, 1)
+        if not isinstance(self.random_ties, (bool, np.bool_)):
+            raise ValueError(f"{name('random_ties')}: must be True or False, got {self.random_ties!r}")
 
     @classmethod
     def from_kwargs(cls, kwargs: dict[str, Any] | None) -> "NoveltyExploration":
@@ -369,9 +376,18 @@ class NoveltyExplorer:
                 episode.encoded[moves[:, 0]], th.as_tensor(moves[:, 1], device=self.known.device), episode.encoded[moves[:, 2]]
             )
             known = th.cat([self.known, episode.encoded])
-            action, _ = novelty_plan(self.copy, root, known, self.settings.depth, self.settings.along_path, observed)  # type: ignore[arg-type]
-            actions[env] = int(action[0])
+            action, scores = novelty_plan(self.copy, root, known, self.settings.depth, self.settings.along_path, observed)  # type: ignore[arg-type]
+            actions[env] = int(action[0]) if not self.settings.random_ties else self._draw_tie(scores[0])
         return actions
+
+    @staticmethod
+    def _draw_tie(scores: th.Tensor) -> int:
+        """
+        :param scores: the best novelty of the sequences starting with each first action, ``(n_actions,)``
+        :return: one of the first actions of the highest score, uniformly at random (NumPy's global generator)
+        """
+        best = th.nonzero(scores == scores.max()).flatten()
+        return int(best[np.random.randint(len(best))]) if len(best) > 1 else int(best[0])
 
     def observe(self, actions: np.ndarray, new_observations: np.ndarray, dones: np.ndarray) -> None:
         """

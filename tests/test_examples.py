@@ -19,6 +19,7 @@ from examples import (
     catcher,
     cli,
     exploration,
+    exploration_online,
     key_maze,
     key_maze_diagnostics,
     key_maze_summary,
@@ -47,6 +48,20 @@ def test_common_flags_and_quick_run():
     cli.apply_quick(args, {"gradient_steps": 3}, "results/x")
     assert (args.gradient_steps, args.output_dir) == (100, Path("results/x"))
     assert set(records.run_metadata()) == {"argv", "commit", "machine", "started"}
+
+
+def test_settings_given_as_key_value(capsys):
+    parser = argparse.ArgumentParser()
+    assert cli.parse_settings(parser, "--novelty", ["epsilon=0.3", "along_path=True", "depth=2"]) == {
+        "epsilon": 0.3,
+        "along_path": True,
+        "depth": 2,
+    }
+    assert cli.parse_settings(parser, "--novelty", []) == {}
+    for item, message in (("epsilon", "KEY=VALUE expected, got 'epsilon'"), ("depth=two", "must be a Python literal")):
+        with pytest.raises(SystemExit):
+            cli.parse_settings(parser, "--novelty", [item])
+        assert message in capsys.readouterr().err
 
 
 def test_the_command_line_is_recorded_as_typed(monkeypatch):
@@ -172,6 +187,28 @@ def test_exploration_runs_tiny_and_aggregates(tmp_path, run_example):
     assert summary["seeds"] == [0, 1] and summary["policies"]["random"]["top_cells_mean"]["n"] == 2
     assert any(row["policy"] == "novelty" and row["baseline"] == "random" for row in summary["comparisons"])
     assert (tmp_path / "top_cells.png").stat().st_size > 0 and "| novelty |" in (tmp_path / "summary.md").read_text()
+
+
+@pytest.mark.slow
+def test_exploration_online_runs_tiny_and_compares_runs_of_two_caps(tmp_path, run_example):
+    args = ["--gradient-steps", "10", "--transitions", "200", "--threads", "1"]
+    for cap, folder in ((120, "long"), (60, "short")):
+        run_example("exploration_online", *args, "--max-steps", str(cap), "--output-dir", str(tmp_path / folder))
+    long, short = (json.loads((tmp_path / f / "runs" / "online_seed0.json").read_text()) for f in ("long", "short"))
+    assert long["max_steps"] == 120 and short["meta"]["argv"][-1] == str(tmp_path / "short") and short["meta"]["commit"]
+    assert set(long["arms"]) == set(exploration_online.ARMS)
+    for arm in exploration_online.ARMS:
+        # a run's first steps do not depend on its cap (what comparing runs of two caps relies on)
+        assert long["arms"][arm]["cells_visited_by_step"][:1] == short["arms"][arm]["cells_visited_by_step"]
+        assert 1 <= short["arms"][arm]["cells_visited"] <= long["arms"][arm]["cells_visited"] <= 31
+        steps = long["arms"][arm]["steps_to_all_cells"]
+        assert exploration_online.censor(steps, 60) == (steps if steps is not None and steps <= 60 else None)
+    (tmp_path / "long" / "runs" / "online_seed1.json").write_text(json.dumps({**short, "seed": 1}))
+    summary = exploration_online.aggregate_runs(tmp_path / "long", reps=REPS)
+    assert summary["max_steps"] == 60 and summary["max_steps_of_runs"] == [120, 60] and summary["seeds"] == [0, 1]
+    assert summary["arms"]["random"]["steps_to_all_cells_capped"]["n"] == 2
+    with pytest.raises(SystemExit, match="at most the runs' smallest --max-steps"):
+        exploration_online.aggregate_runs(tmp_path / "long", reps=REPS, max_steps=100)
 
 
 @pytest.mark.slow
@@ -508,6 +545,8 @@ def test_minigrid_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
     assert summary["algos"]["dqn"]["curve"]["timesteps"] == [100, 200]
     training = result["training"]
     assert summary["algos"]["dqn"]["training_goal"][0] == f"{training['episodes_reaching_goal']}/{training['episodes']}"
+    share = summary["algos"]["dqn"]["training_goal_share"]
+    assert share["values"] == [training["episodes_reaching_goal"] / training["episodes"]] * 2 and share["n"] == 2
     (comparison,) = summary["comparisons"]
     assert comparison["baseline"] == "dqn" and not comparison["separate"] and "not testable" in comparison["sentence"]
     assert "| dqn | 2 (0, 1) |" in completed.stdout and (tmp_path / "summary" / "returns.png").stat().st_size > 0

@@ -65,6 +65,7 @@ def planner_calls(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
         (dict(refresh_interval=0), "exploration_kwargs['refresh_interval']: must be an integer >= 1"),
         (dict(along_path="yes"), "exploration_kwargs['along_path']: must be True or False"),
         (dict(max_nodes=0), "exploration_kwargs['max_nodes']: must be an integer >= 1"),
+        (dict(random_ties=1), "exploration_kwargs['random_ties']: must be True or False"),
         (dict(dpeth=2), "exploration_kwargs: unknown key(s) ['dpeth']; accepted: ['depth'"),
     ],
 )
@@ -106,6 +107,25 @@ def test_its_actions_are_taken_in_exploring_episodes_only(
     assert (actions[100:] == 1).all() and (actions[:100] == 0).sum() > 0  # random before learning_starts
     never = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.0}).learn(300)
     assert (never.replay_buffer.actions[100:300, 0, 0] == 0).all()  # type: ignore[union-attr]
+
+
+def test_ties_go_to_the_smallest_action_or_at_random(make_crar: Callable[..., CRAR], monkeypatch: pytest.MonkeyPatch) -> None:
+    # every first action equally novel (as where every searched state is known), then action 1 alone the best
+    scores = {"all": th.zeros(1, 2), "one": th.tensor([[0.0, 0.5]])}
+    chosen = {"now": "all"}
+    monkeypatch.setattr(
+        exploration_module,
+        "novelty_plan",
+        lambda *args, **kwargs: (scores[chosen["now"]].argmax(dim=1), scores[chosen["now"]]),
+    )
+    first = novelty_model(make_crar).learn(300)
+    assert (first.replay_buffer.actions[100:300, 0, 0] == 0).all()  # type: ignore[union-attr]
+    drawn = novelty_model(make_crar, exploration_kwargs={"random_ties": True}).learn(300)
+    counts = np.bincount(drawn.replay_buffer.actions[100:300, 0, 0].astype(int), minlength=2)  # type: ignore[union-attr]
+    assert counts.min() > 60  # about 100 each of 200 steps
+    chosen["now"] = "one"
+    best = novelty_model(make_crar, exploration_kwargs={"random_ties": True}).learn(300)
+    assert (best.replay_buffer.actions[100:300, 0, 0] == 1).all()  # type: ignore[union-attr]
 
 
 def test_epsilon_of_the_steps_are_random_in_exploring_episodes(
