@@ -191,12 +191,13 @@ def test_exploration_runs_tiny_and_aggregates(tmp_path, run_example):
 
 @pytest.mark.slow
 def test_exploration_online_runs_tiny_and_compares_runs_of_two_caps(tmp_path, run_example):
-    args = ["--gradient-steps", "10", "--transitions", "200", "--threads", "1"]
+    args = ["--gradient-steps", "10", "--transitions", "200", "--threads", "1", "--novelty", "random_ties=True"]
     for cap, folder in ((120, "long"), (60, "short")):
         run_example("exploration_online", *args, "--max-steps", str(cap), "--output-dir", str(tmp_path / folder))
     long, short = (json.loads((tmp_path / f / "runs" / "online_seed0.json").read_text()) for f in ("long", "short"))
     assert long["max_steps"] == 120 and short["meta"]["argv"][-1] == str(tmp_path / "short") and short["meta"]["commit"]
     assert set(long["arms"]) == set(exploration_online.ARMS)
+    assert long["novelty_settings"] == {"episode_fraction": 1.0, "random_ties": True}
     for arm in exploration_online.ARMS:
         # a run's first steps do not depend on its cap (what comparing runs of two caps relies on)
         assert long["arms"][arm]["cells_visited_by_step"][:1] == short["arms"][arm]["cells_visited_by_step"]

@@ -208,6 +208,7 @@ DEFAULT_MAZE = "results/stop_gradient/simple_maze_quick/results.json"
 MAZE_SEED0 = "results/simple_maze_quick/results.json"
 KEY_MAZE_14K = "results/key_maze/summary.json"
 BENCH = "benchmarks/results/bench.json"
+ONLINE = "results/exploration_online/summary.json"
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -250,6 +251,23 @@ def minigrid_solved() -> str:
     seeds = {len(algos[algo]["final_return"]["values"]) for algo in ("crar", "dqn")}
     assert len(seeds) == 1, f"CRAR and DQN have different seed counts: {seeds}"
     return f"solved in {solved[0]} and {solved[1]} seeds of {seeds.pop()}"
+
+
+#: The agents of the DoorKey-5x5 comparison, CRAR with novelty exploration first.
+DOORKEY_ALGOS = ("crar_novelty", "crar", "dqn", "ppo_zoo")
+
+
+def doorkey_all_zero() -> str:
+    """ "<mean> [<low>, <high>] for each of the four, with and without epsilon": where every agent's final return,
+    deterministic and with epsilon 0.05, has the same mean and interval."""
+    algos = load(DOORKEY_5X5)["algos"]
+    texts = {
+        mean(DOORKEY_5X5, f"algos/{algo}/{measure}").text()
+        for algo in DOORKEY_ALGOS
+        for measure in ("final_return", "final_return_epsilon")
+    }
+    assert len(texts) == 1 and set(algos) == set(DOORKEY_ALGOS), f"the DoorKey agents' final returns differ: {texts}"
+    return f"{texts.pop()} for each of the four"
 
 
 def evaluations(values: list[float], steps: list[int], style: str) -> str:
@@ -557,15 +575,33 @@ README_ROWS: dict[str, Row] = {
     ),
     "Beyond the paper: MiniGrid DoorKey-5x5": Row(
         ours=(
-            minigrid(DOORKEY_5X5, "crar"),
-            minigrid(DOORKEY_5X5, "dqn", "vs {}"),
-            minigrid(DOORKEY_5X5, "ppo_zoo", "PPO {}"),
+            Derived(f"{DOORKEY_5X5}: algos/*/final_return and final_return_epsilon", doorkey_all_zero),
+            mean(DOORKEY_5X5, "algos/crar_novelty/training_goal_share"),
+            mean(DOORKEY_5X5, "algos/crar/training_goal_share", template="vs CRAR {}"),
+            mean(DOORKEY_5X5, "algos/dqn/training_goal_share", template="DQN {}"),
+            mean(DOORKEY_5X5, "algos/ppo_zoo/training_goal_share", template="PPO {}"),
         ),
-        seeds=tuple((DOORKEY_5X5, f"algos/{algo}/seeds") for algo in ("crar", "dqn", "ppo_zoo")),
+        seeds=tuple((DOORKEY_5X5, f"algos/{algo}/seeds") for algo in DOORKEY_ALGOS),
         length=Length((Num(DOORKEY_5X5, "timesteps", "k"),), None),
         statistic="mean",
         # the zoo's published number (its benchmark table), no file of this project
-        allowed=("the zoo publishes 0.96",),
+        allowed=("the zoo publishes 0.96", "ε = 0.05"),
+    ),
+    "Beyond the paper: Fig. 7's setting online": Row(
+        ours=(
+            mean(ONLINE, "arms/novelty/steps_to_all_cells_capped", ".0f"),
+            mean(ONLINE, "arms/epsilon/steps_to_all_cells_capped", ".0f", template="vs epsilon-greedy {}"),
+            Num(ONLINE, "max_steps", "d", template="the {}-step cap"),
+            Derived(
+                f"{ONLINE}: arms/epsilon/steps_to_all_cells",
+                lambda: f"in {lookup(ONLINE, 'arms/epsilon/steps_to_all_cells').count(None)} seeds",
+            ),
+            mean(ONLINE, "arms/random/steps_to_all_cells_capped", ".0f", template="random walk {}"),
+        ),
+        seeds=((ONLINE, "seeds"),),
+        length=Length((Num(ONLINE, "gradient_steps/0", "d"), Num(ONLINE, "max_steps", "d")), None),
+        statistic="mean",
+        allowed=("Fig. 7's",),
     ),
     "Beyond the paper: `stop_gradient_next=True` vs the default, catcher": Row(
         ours=(
@@ -891,6 +927,36 @@ def stop_gradient_row(experiment: str, *paths: str, fmt: str = ".3f") -> dict[in
     return cells(tuple(Num(default, path, fmt) for path in paths), tuple(Num(stopgrad, path, fmt) for path in paths))
 
 
+def doorkey_row(algo: str) -> dict[int, Cell]:
+    """A row of the DoorKey-5x5 table of the novelty section: the final return, deterministic and with epsilon,
+    the training episodes that reached the goal per seed ("reached/episodes") and their share."""
+    base = f"algos/{algo}"
+    return cells(
+        mean(DOORKEY_5X5, f"{base}/final_return"),
+        mean(DOORKEY_5X5, f"{base}/final_return_epsilon"),
+        Derived(f"{DOORKEY_5X5}: {base}/training_goal", lambda: ", ".join(lookup(DOORKEY_5X5, f"{base}/training_goal"))),
+        mean(DOORKEY_5X5, f"{base}/training_goal_share"),
+    )
+
+
+def online_row(file: str, arm: str) -> dict[int, Cell]:
+    """A row of the online exploration table: the seeds that visited every cell within the cap, the steps to every
+    cell (mean over seeds with its interval, the cap where not) and per seed ("-" where not)."""
+    steps = f"arms/{arm}/steps_to_all_cells"
+
+    def visited() -> str:
+        return f"{lookup(file, f'arms/{arm}/all_cells_within_max_steps')} of {len(lookup(file, 'seeds'))}"
+
+    def per_seed() -> str:
+        return " / ".join("-" if value is None else str(value) for value in lookup(file, steps))
+
+    return cells(
+        Derived(f"{file}: arms/{arm}/all_cells_within_max_steps", visited),
+        mean(file, f"{steps}_capped", ".0f"),
+        Derived(f"{file}: {steps} (per seed)", per_seed),
+    )
+
+
 BENCH_ENVS = ("Catcher-v0", "KeyMaze-v0")
 
 #: docs/results.md table header (its exact first line) -> its body rows, in order.
@@ -954,6 +1020,23 @@ DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
         ("Empty-8x8, 50k", minigrid_row(EMPTY_8X8, "from", "dqn")),
         ("DoorKey-5x5, 100k", minigrid_row(DOORKEY_5X5, "from", "crar", "dqn")),
         ("DoorKey-5x5, 100k", minigrid_row(DOORKEY_5X5, "from", "ppo_zoo")),
+        ("DoorKey-5x5, 100k", minigrid_row(DOORKEY_5X5, "from", "crar_novelty")),
+    ),
+    "| agent | final return, mean [95 % CI] | with epsilon 0.05 | training episodes reaching the goal, per seed "
+    "| their share, mean [95 % CI] |": tuple(
+        (label, doorkey_row(algo))
+        for label, algo in (
+            ("CRAR, novelty exploration", "crar_novelty"),
+            ("CRAR, epsilon-greedy", "crar"),
+            ("DQN, same encoder", "dqn"),
+            ("PPO, the zoo's entry", "ppo_zoo"),
+        )
+    ),
+    "| arm | seeds with every cell visited within 5000 steps | steps to every cell, mean [95 % CI] (5000 where not) "
+    "| per seed (0 / 1 / 2) |": (
+        ("the option, every episode exploring", online_row(ONLINE, "novelty")),
+        ("epsilon-greedy, 0.1 random actions", online_row(ONLINE, "epsilon")),
+        ("random walk", online_row(ONLINE, "random")),
     ),
     "| measure | gradient into e(s') (default) | `stop_gradient_next=True` |": (
         ("catcher, greedy catch rate after 15k steps (200 episodes)", stop_gradient_row("catcher", "catch_rate_d0")),
@@ -1076,12 +1159,29 @@ def test_the_doorkey_pilot_in_the_docs_is_its_run_file() -> None:
     assert all(row["crar_novelty"] == 0 for row in run["history"]) and len(run["history"]) == 10
     training = run["training"]
     assert f"{training['episodes_reaching_goal']} of its {training['episodes']} training episodes" in text
-    baseline = [load(f"results/minigrid/runs/MiniGrid-DoorKey-5x5-v0/crar_seed{seed}.json")["training"] for seed in (1, 2)]
-    assert baseline[0]["episodes"] == baseline[1]["episodes"]
-    reached = (
-        f"{baseline[0]['episodes_reaching_goal']} and {baseline[1]['episodes_reaching_goal']} of {baseline[0]['episodes']}"
-    )
-    assert f"against {reached} for epsilon-greedy CRAR in seeds 1 and 2" in text
+    baseline = load("results/minigrid/runs/MiniGrid-DoorKey-5x5-v0/crar_seed0.json")["training"]
+    reached = f"{baseline['episodes_reaching_goal']} of {baseline['episodes']}"
+    assert f"against {reached} for epsilon-greedy CRAR's seed 0 in the section above" in text
+
+
+def test_the_doorkey_baselines_in_the_docs_are_their_run_files() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    folder = "results/minigrid/runs/MiniGrid-DoorKey-5x5-v0"
+    runs = {algo: [load(f"{folder}/{algo}_seed{seed}.json") for seed in (0, 1, 2)] for algo in ("crar", "dqn", "ppo_zoo")}
+    assert {run["meta"]["commit"] for algo_runs in runs.values() for run in algo_runs} == {"2dbd4e9"}
+
+    def reached(algo: str) -> str:
+        counts = [str(run["training"]["episodes_reaching_goal"]) for run in runs[algo]]
+        return f"{counts[0]}, {counts[1]} and {counts[2]}"
+
+    def seconds(algo: str) -> str:
+        times = [run["speed"]["train_seconds"] for run in runs[algo]]
+        return f"{min(times):.0f}–{max(times):.0f} s"
+
+    assert f"(CRAR {seconds('crar')} of training, DQN {seconds('dqn')}; rerun from `2dbd4e9`" in text
+    assert f"only {reached('crar')} of CRAR's and {reached('dqn')} of DQN's reached the goal" in text
+    assert f"training episodes reached the goal {reached('ppo_zoo')} times in about 400 (rerun from `2dbd4e9`" in text
+    assert all(run["final_epsilon"][algo] == 0 and run["final"][algo] == 0 for algo in runs for run in runs[algo])
 
 
 def test_the_seed1_rerun_in_the_docs_is_its_file() -> None:
@@ -1098,7 +1198,10 @@ def test_the_seed1_rerun_in_the_docs_is_its_file() -> None:
 
 def test_the_doorkey_novelty_runs_in_the_docs_are_their_run_files() -> None:
     text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
-    runs = [load(f"results/minigrid_novelty/runs/MiniGrid-DoorKey-5x5-v0/crar_novelty_seed{seed}.json") for seed in (0, 1)]
+    folder = "results/minigrid/runs/MiniGrid-DoorKey-5x5-v0"
+    runs = [load(f"{folder}/crar_novelty_seed{seed}.json") for seed in (0, 1, 2)]
+    assert [run["meta"]["commit"] for run in runs] == ["afdbf54", "afdbf54", "2dbd4e9"]
+    assert "seeds 0 and 1 from `afdbf54` and seed 2 from `2dbd4e9`" in text
     for run in runs:
         assert run["settings"]["novelty"] == {
             "depth": 3,
@@ -1107,24 +1210,22 @@ def test_the_doorkey_novelty_runs_in_the_docs_are_their_run_files() -> None:
             "refresh_interval": 1000,
         }
         assert all(row["crar_novelty"] == 0 for row in run["history"])
-    final = [f"{run['final']['crar_novelty']:.3f}" for run in runs]
-    noisy = [f"{run['final_epsilon']['crar_novelty']:.3f}" for run in runs]
-    assert (
-        f"return {final[0]} and {final[1]} (with epsilon 0.05: {noisy[0]} and {noisy[1]}), 0.000 at every evaluation" in text
-    )
     t = [run["training"] for run in runs]
+    begun = ", ".join(str(entry["episodes_after_learning_starts"]) for entry in t[:2])
+    explored = ", ".join(str(entry["novelty_episodes"]) for entry in t[:2])
     assert (
-        t[0]["episodes"] == t[1]["episodes"]
-        and t[0]["episodes_after_learning_starts"] == t[1]["episodes_after_learning_starts"]
+        f"Of the {begun} and {t[2]['episodes_after_learning_starts']} episodes begun after `learning_starts`, {explored} "
+        f"and {t[2]['novelty_episodes']} explored" in text
     )
-    reached = f"{t[0]['episodes_reaching_goal']} and {t[1]['episodes_reaching_goal']}"
-    assert f"{reached} of their {t[0]['episodes']} training episodes reached the goal" in text
-    explored = (
-        f"{t[0]['novelty_episodes']} and {t[1]['novelty_episodes']} of the {t[0]['episodes_after_learning_starts']} begun"
-    )
-    assert explored in text
-    seconds = " and ".join(f"{run['speed']['train_seconds']:.0f}" for run in runs)
-    assert f"Training took {seconds} s" in text and f"({reached} against 11 and 14 per run" in text
+    seconds = [f"{run['speed']['train_seconds']:.0f}" for run in runs]
+    assert f"Training took {seconds[0]}, {seconds[1]} and {seconds[2]} s" in text
+    crar = [load(f"{folder}/crar_seed{seed}.json")["speed"]["train_seconds"] for seed in (0, 1, 2)]
+    assert f"against {min(crar):.0f}–{max(crar):.0f} s for epsilon-greedy CRAR: not comparable" in text
+    # every seed of the option above every seed of the others, in the share of goal-reaching training episodes
+    algos = load(DOORKEY_5X5)["algos"]
+    lowest = min(algos["crar_novelty"]["training_goal_share"]["values"])
+    assert all(lowest > max(algos[other]["training_goal_share"]["values"]) for other in ("crar", "dqn", "ppo_zoo"))
+    assert "Every seed of the option reached the goal in a larger share of its training episodes than every seed" in text
 
 
 def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
@@ -1148,7 +1249,7 @@ def test_the_online_exploration_run_in_the_docs_is_its_run_file() -> None:
     assert f"visited every cell after {arms['novelty']['steps_to_all_cells']} steps" in text
     assert f"the random walk after {arms['random']['steps_to_all_cells']}" in text
     assert arms["epsilon"]["steps_to_all_cells"] is None
-    assert f"random actions had visited {arms['epsilon']['cells_visited']} when the 20000 steps ran out" in text
+    assert f"epsilon-greedy actions had visited {arms['epsilon']['cells_visited']} when the 20000 steps ran out" in text
     novelty, walk = arms["novelty"]["cells_visited_by_step"], arms["random"]["cells_visited_by_step"]
     assert (
         f"{novelty[0]}, {novelty[1]}, {novelty[2]} with the option; {walk[0]}, {walk[1]}, {walk[2]} by the random walk" in text
@@ -1156,3 +1257,20 @@ def test_the_online_exploration_run_in_the_docs_is_its_run_file() -> None:
     every = arms["novelty"]["curve_every"]
     assert all(count == 26 for count in novelty[2:19]) and all(count == 29 for count in novelty[20:]) and every == 50
     assert "stays on 26 cells from step 150 to about 1000 and on 29 from about 1000 to 1900" in text
+
+
+def test_the_online_exploration_comparisons_in_the_docs_are_the_summary() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    summary = load(ONLINE)
+    cap, arms = summary["max_steps"], summary["arms"]
+    capped = {arm: [cap if value is None else value for value in entry["steps_to_all_cells"]] for arm, entry in arms.items()}
+    assert cap == 5000 and summary["max_steps_of_runs"] == [20000, 5000, 5000] and len(summary["seeds"]) == 3
+    assert max(capped["novelty"]) < min(capped["epsilon"]) and arms["epsilon"]["all_cells_within_max_steps"] == 1
+    assert (
+        "Every seed of the option visited the maze faster than every seed of epsilon-greedy actions, which did so in one seed"
+        in text
+    )
+    assert all(walk < option for walk, option in zip(capped["random"], capped["novelty"], strict=True))
+    novelty, walk = arms["novelty"]["steps_to_all_cells_capped"], arms["random"]["steps_to_all_cells_capped"]
+    assert novelty["mean_ci"][0] <= walk["mean_ci"][1]  # the intervals overlap
+    assert "The random walk was faster than the option in each of the 3 seeds; the intervals overlap." in text
