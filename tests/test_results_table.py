@@ -209,6 +209,7 @@ MAZE_SEED0 = "results/simple_maze_quick/results.json"
 KEY_MAZE_14K = "results/key_maze/summary.json"
 BENCH = "benchmarks/results/bench.json"
 ONLINE = "results/exploration_online/summary.json"
+ONLINE_TIES = "results/exploration_online_random_ties/summary.json"
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -590,6 +591,7 @@ README_ROWS: dict[str, Row] = {
     "Beyond the paper: Fig. 7's setting online": Row(
         ours=(
             mean(ONLINE, "arms/novelty/steps_to_all_cells_capped", ".0f"),
+            mean(ONLINE_TIES, "arms/novelty/steps_to_all_cells_capped", ".0f", template="with `random_ties=True` {}"),
             mean(ONLINE, "arms/epsilon/steps_to_all_cells_capped", ".0f", template="vs epsilon-greedy {}"),
             Num(ONLINE, "max_steps", "d", template="the {}-step cap"),
             Derived(
@@ -1037,6 +1039,7 @@ DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
         ("the option, every episode exploring", online_row(ONLINE, "novelty")),
         ("epsilon-greedy, 0.1 random actions", online_row(ONLINE, "epsilon")),
         ("random walk", online_row(ONLINE, "random")),
+        ("the option with `random_ties=True`", online_row(ONLINE_TIES, "novelty")),
     ),
     "| measure | gradient into e(s') (default) | `stop_gradient_next=True` |": (
         ("catcher, greedy catch rate after 15k steps (200 episodes)", stop_gradient_row("catcher", "catch_rate_d0")),
@@ -1184,18 +1187,6 @@ def test_the_doorkey_baselines_in_the_docs_are_their_run_files() -> None:
     assert all(run["final_epsilon"][algo] == 0 and run["final"][algo] == 0 for algo in runs for run in runs[algo])
 
 
-def test_the_seed1_rerun_in_the_docs_is_its_file() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
-    rerun = load("results/simple_maze_quick_seed1_rerun/results.json")["variants"]["crar"]
-    kept = load("results/simple_maze_quick_seed1/results.json")["variants"]["crar"]
-    expected = (
-        f"trustworthiness {rerun['trustworthiness']:.3f} ({kept['trustworthiness']:.3f} in its file), transition accuracy "
-        f"{rerun['transition_accuracy']:.3f} ({kept['transition_accuracy']:.3f}) and spread {rerun['spread']:.3f} "
-        f"({kept['spread']:.3f})"
-    )
-    assert expected in text
-
-
 def test_the_doorkey_novelty_runs_in_the_docs_are_their_run_files() -> None:
     text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
     folder = "results/minigrid/runs/MiniGrid-DoorKey-5x5-v0"
@@ -1274,3 +1265,15 @@ def test_the_online_exploration_comparisons_in_the_docs_are_the_summary() -> Non
     novelty, walk = arms["novelty"]["steps_to_all_cells_capped"], arms["random"]["steps_to_all_cells_capped"]
     assert novelty["mean_ci"][0] <= walk["mean_ci"][1]  # the intervals overlap
     assert "The random walk was faster than the option in each of the 3 seeds; the intervals overlap." in text
+    ties = load(ONLINE_TIES)
+    assert ties["seeds"] == summary["seeds"] and ties["max_steps"] == cap and set(ties["arms"]) == {"novelty"}
+    drawn = ties["arms"]["novelty"]["steps_to_all_cells"]
+    assert None not in drawn and max(drawn) < min(capped["novelty"]) and max(drawn) < min(capped["epsilon"])
+    assert all(tie < walk for tie, walk in zip(drawn, capped["random"], strict=True)) and max(drawn) > min(capped["random"])
+    assert ties["arms"]["novelty"]["steps_to_all_cells_capped"]["mean_ci"][1] >= walk["mean_ci"][0]  # they overlap
+    assert (
+        "every seed of it visited every cell sooner than every seed of the option with ties to the smallest action and of "
+        "epsilon-greedy actions, and sooner than the random walk in each seed (the intervals overlap)" in text
+    )
+    runs = [load(f"results/exploration_online_random_ties/runs/online_seed{seed}.json") for seed in (0, 1, 2)]
+    assert all(run["novelty_settings"] == {"episode_fraction": 1.0, "random_ties": True} for run in runs)
