@@ -208,9 +208,6 @@ def main() -> None:
     parser.add_argument("--gradient-steps", type=int, default=5000, help="offline gradient steps before going online")
     parser.add_argument("--transitions", type=int, default=EXPLORATION.run["transitions"])
     parser.add_argument("--max-steps", type=int, default=20_000, help="online environment steps at most, per arm")
-    parser.add_argument(
-        "--aggregate-max-steps", type=int, default=None, help="with --aggregate: the common cap (default: the runs' smallest)"
-    )
     parser.add_argument("--epsilon", type=float, default=0.1, help="random-action probability of the epsilon arm")
     parser.add_argument("--top-rows", type=int, nargs="+", default=[1, 2], help="grid rows of the unexplored top part")
     parser.add_argument("--seed", type=int, default=0)
@@ -226,7 +223,7 @@ def main() -> None:
     args = parser.parse_args()
     args.novelty = parse_settings(parser, "--novelty", args.novelty)
     if args.aggregate is not None:
-        print(aggregate_runs(args.aggregate, max_steps=args.aggregate_max_steps)["markdown"])
+        print(aggregate_runs(args.aggregate)["markdown"])
         return
     out = start_run(args, QUICK, OUTPUT_DIR)
     meta = run_metadata()
