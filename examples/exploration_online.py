@@ -30,6 +30,7 @@ smallest, see :func:`aggregate_runs`)::
 """
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -45,6 +46,7 @@ from examples.exploration import collect_restricted
 from examples.records import experiment_runs, run_metadata, write_json, write_summary
 from examples.stats import interval_estimates, interval_text
 from sb3_crar import CRAR
+from sb3_crar.exploration import NoveltyExploration
 from sb3_crar.paper import EXPLORATION
 
 OUTPUT_DIR = "results/exploration_online"
@@ -89,9 +91,10 @@ class Coverage(BaseCallback):
 def novelty_settings(args: argparse.Namespace) -> dict[str, Any]:
     """
     :param args: the command-line settings
-    :return: the ``exploration_kwargs`` of the ``novelty`` arm: every episode exploring, changed by ``--novelty``
+    :return: the ``exploration_kwargs`` of the ``novelty`` arm: every episode exploring, changed by ``--novelty``;
+        every setting of the option, the defaults included, so that a record does not depend on them
     """
-    return {"episode_fraction": 1.0, **args.novelty}
+    return dataclasses.asdict(NoveltyExploration.from_kwargs({"episode_fraction": 1.0, **args.novelty}))
 
 
 def run_arm(arm: str, pretrained: Path, buffer: Path, seed: int, args: argparse.Namespace) -> dict[str, Any]:

@@ -39,6 +39,7 @@ extras).
 """
 
 import argparse
+import dataclasses
 import time
 from importlib import resources
 from pathlib import Path
@@ -58,9 +59,10 @@ from examples.cli import add_common_arguments, parse_settings, set_threads
 from examples.records import experiment_runs, run_metadata, write_json, write_summary
 from examples.stats import compare_means, interval_estimates, interval_text, mean_band
 from sb3_crar import CRAR
+from sb3_crar.exploration import NoveltyExploration
 from sb3_crar.networks import DEFAULT_NET_ARCH, CRARCnnEncoder
 
-ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
+ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0", "MiniGrid-KeyCorridorS3R1-v0")
 #: ``dqn_sb3``: SB3's DQN with its own ``CnnPolicy`` (NatureCNN, 512 ReLU features, Adam, gradient clip 10) and the
 #: entry's shared settings: a reference for what the shared encoder and optimizer cost or buy.
 ALGOS = ("crar", "crar_novelty", "dqn", "dqn_sb3", "ppo_zoo")
@@ -351,7 +353,8 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         if args.tile_size is not None:
             settings["tile_size"] = args.tile_size
         if algo == "crar_novelty":
-            settings["novelty"] = {**NOVELTY, **args.novelty}
+            # every setting of the option, the defaults included, so that the record does not depend on them
+            settings["novelty"] = dataclasses.asdict(NoveltyExploration.from_kwargs({**NOVELTY, **args.novelty}))
         env = make_env(env_id, settings["tile_size"], seed)
         eval_env = make_env(env_id, settings["tile_size"], seed + EVAL_SEED_OFFSET)
         model = make_model(algo, settings, env, seed)

@@ -334,6 +334,8 @@ class CRAR(ResumableOffPolicyAlgorithm):
         self._setup_term_optimizers()
         self._build_directions()
         self._explorer: NoveltyExplorer | None = None
+        #: per environment, whether ``_last_obs`` is the first observation of its episode (until the explorer is built)
+        self._episode_started: np.ndarray | None = None
 
     def _create_aliases(self) -> None:
         self.encoder = self.policy.encoder
@@ -409,7 +411,8 @@ class CRAR(ResumableOffPolicyAlgorithm):
         Load a model (SB3's ``load``). Keyword arguments change the loaded model's attributes, as in SB3; two of them
         update the saved value, as the constructor's arguments update the defaults: ``loss_weights`` changes the
         terms it names, and ``planning_depth``, ``planning_branching``, ``max_planning_nodes`` the planning settings,
-        e.g. ``CRAR.load(path, planning_depth=6)``. Every setting is checked before the model is built.
+        e.g. ``CRAR.load(path, planning_depth=6)``. ``exploration="epsilon"`` drops the saved ``exploration_kwargs``
+        of a model saved with ``exploration="novelty"``. Every setting is checked before the model is built.
 
         :param path: path to the file (or a file-like object) to load the agent from
         :param env: the new environment to run the loaded model on
@@ -421,6 +424,8 @@ class CRAR(ResumableOffPolicyAlgorithm):
         :return: the loaded model
         """
         planning = {name: kwargs.pop(name) for name in PLANNING_ARGUMENTS if name in kwargs}
+        if kwargs.get("exploration") == "epsilon":
+            kwargs.setdefault("exploration_kwargs", None)  # the saved novelty settings belong to the saved mode
         weights = kwargs.pop("loss_weights", None)
         if planning or weights is not None:
             if weights is not None and not isinstance(weights, dict):
@@ -607,9 +612,13 @@ class CRAR(ResumableOffPolicyAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, Any]:
-        if reset_num_timesteps or self._last_obs is None:  # SB3 resets the environments: new episodes
+        resets = reset_num_timesteps or self._last_obs is None  # SB3 resets the environments: new episodes
+        if resets:
             self._explorer = None  # rebuilt at the first exploring step
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if resets:
+            self._episode_started = np.ones(self.n_envs, dtype=bool)
+        return result
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """
@@ -637,8 +646,10 @@ class CRAR(ResumableOffPolicyAlgorithm):
         assert self._novelty is not None and self._last_obs is not None and self.replay_buffer is not None
         if self._explorer is None:
             self._explorer = NoveltyExplorer(self._novelty, self.policy, n_envs)
-            for env in range(n_envs):
-                self._explorer.start_episode(env, self._last_obs[env])  # type: ignore[index]
+            # an episode is drawn at its start: one that began before the explorer acts as usual until it ends
+            started = np.zeros(n_envs, dtype=bool) if self._episode_started is None else self._episode_started
+            for env in np.flatnonzero(started):
+                self._explorer.start_episode(int(env), self._last_obs[env])  # type: ignore[index]
         if self._explorer.steps_to_refresh <= 0:
             sample = self.replay_buffer.sample(self._novelty.memory_size, env=self._vec_normalize_env).observations
             self._explorer.refresh(self.policy, sample)  # type: ignore[arg-type]
@@ -656,6 +667,8 @@ class CRAR(ResumableOffPolicyAlgorithm):
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         if self._explorer is not None:
             self._explorer.observe(buffer_action, new_obs, dones)  # type: ignore[arg-type]
+        elif self._novelty is not None:  # an environment whose episode ended begins one at new_obs, the next _last_obs
+            self._episode_started = np.array(dones, dtype=bool)
 
     def planning_agreement(self, observations: th.Tensor) -> float:
         """
@@ -715,6 +728,7 @@ class CRAR(ResumableOffPolicyAlgorithm):
             "_has_direction",
             "_novelty",
             "_explorer",
+            "_episode_started",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

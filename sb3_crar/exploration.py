@@ -159,7 +159,8 @@ def novelty_plan(
     Search every action sequence of length ``depth`` from the abstract states ``x`` and return, for each of them,
     the first action of the sequence whose predicted abstract state is the most novel with respect to ``known``.
 
-    The cost is ``n_actions ** depth`` predicted states per observation (``depth`` calls of ``next_state``).
+    The cost is ``n_actions + n_actions ** 2 + ... + n_actions ** depth`` predicted states per observation
+    (``depth`` calls of ``next_state``; :func:`search_size`).
     Ties go to the smallest first action.
 
     :param model: the model whose ``next_state`` is used (a CRAR policy, or anything with ``n_actions`` and
@@ -185,11 +186,22 @@ def novelty_plan(
             parents = nodes.repeat_interleave(n_actions, dim=0)
             actions = th.arange(n_actions, device=x.device).repeat(nodes.shape[0])
             nodes = apply_observed(parents, actions, model.next_state(parents, actions), observed)
-            score = score.repeat_interleave(n_actions)
-            level_novelty = novelty(nodes, known)
-            score = th.maximum(score, level_novelty) if along_path else level_novelty
+            if along_path:  # the most novel state so far of each sequence
+                score = th.maximum(score.repeat_interleave(n_actions), novelty(nodes, known))
+        if not along_path:  # the last state of each sequence
+            score = novelty(nodes, known)
         per_first_action = score.view(batch, n_actions, -1).max(dim=2).values
         return per_first_action.argmax(dim=1), per_first_action
+
+
+def search_size(n_actions: int, depth: int) -> int:
+    """
+    :param n_actions: the number of actions
+    :param depth: the search's depth D
+    :return: the states one search of :func:`novelty_plan` predicts, ``n_actions + n_actions ** 2 + ... +
+        n_actions ** depth``
+    """
+    return sum(n_actions**level for level in range(1, depth + 1))
 
 
 # -- online: CRAR(..., exploration="novelty") -------------------------------------------------------------------------
@@ -202,15 +214,16 @@ class NoveltyExploration:
     """
     The settings of ``CRAR(..., exploration="novelty", exploration_kwargs={...})``, checked when built.
 
-    At the start of each training episode (after ``learning_starts``), with probability ``episode_fraction``, the
-    episode is a novelty episode: every action of it is :func:`novelty_plan`'s, against the known abstract states
-    (``memory_size`` observations drawn from the replay buffer, plus the states the episode has reached) and with the
-    episode's real transitions overriding the model. The other episodes act as usual (planning with
-    ``exploration_rate``-greedy actions). The planner works on a copy of the policy refreshed every
-    ``refresh_interval`` environment steps (as a target network is), so that the known states and the searched ones
-    come from one encoder; each refresh draws and encodes a new sample of the buffer.
+    At the start of each training episode (after ``learning_starts``; an episode already running then acts as usual
+    to its end), with probability ``episode_fraction``, the episode is a novelty episode: every action of it is
+    :func:`novelty_plan`'s, against the known abstract states (``memory_size`` observations drawn from the replay
+    buffer, plus the states the episode has reached) and with the episode's real transitions overriding the model.
+    The other episodes act as usual (planning with ``exploration_rate``-greedy actions). The planner works on a copy
+    of the policy refreshed every ``refresh_interval`` environment steps (as a target network is), so that the known
+    states and the searched ones come from one encoder; each refresh draws and encodes a new sample of the buffer.
 
-    :param depth: length D of the searched action sequences (``n_actions ** depth`` predicted states a step)
+    :param depth: length D of the searched action sequences (``n_actions + ... + n_actions ** depth`` predicted
+        states a step)
     :param episode_fraction: probability that a training episode is a novelty episode, in [0, 1]
     :param epsilon: probability that a step of a novelty episode takes a uniformly random action instead of the
         planner's (the planner alone gets stuck where every predicted state is known: in the paper's exploration
@@ -220,11 +233,13 @@ class NoveltyExploration:
     :param refresh_interval: environment steps (summed over the environments) between two refreshes of the copy
         and of the sample
     :param along_path: score a sequence by its most novel predicted state instead of its last one
-    :param max_nodes: the most predicted states of one search (``n_actions ** depth`` above it is refused)
-    :param random_ties: break ties between first actions of equal best novelty uniformly at random instead of to the
-        smallest action. Where every searched state is known (every novelty 0: each sequence follows moves the
-        episode really made), the step is then a random one; with ties to the smallest action the planner repeats
-        that action, which in a maze can be a bump into a wall, until an ``epsilon`` step moves it on.
+    :param max_nodes: the most predicted states of one search (every level: ``n_actions + ... + n_actions ** depth``
+        above it is refused)
+    :param random_ties: break ties between first actions of equal best novelty uniformly at random (the default)
+        instead of to the smallest action (False). Where every searched state is known (every novelty 0: each
+        sequence follows moves the episode really made), the step is then a random one; with ties to the smallest
+        action the planner repeats that action, which in a maze can be a bump into a wall, until an ``epsilon`` step
+        moves it on (``docs/crar.md`` gives the measurements behind the default).
     """
 
     depth: int = 3
@@ -234,7 +249,7 @@ class NoveltyExploration:
     refresh_interval: int = 1000
     along_path: bool = False
     max_nodes: int = 10_000
-    random_ties: bool = False
+    random_ties: bool = True
 
     def __post_init__(self) -> None:
         name = "exploration_kwargs[{!r}]".format
@@ -266,13 +281,20 @@ class NoveltyExploration:
     def check(self, n_actions: int) -> None:
         """
         :param n_actions: the number of actions of the environment
-        :raises ValueError: when a search would predict more than ``max_nodes`` states
+        :raises ValueError: when a search would predict more than ``max_nodes`` states (``n_actions + n_actions ** 2
+            + ... + n_actions ** depth``, every level of the search, as ``max_planning_nodes`` counts the planner's)
         """
-        if n_actions**self.depth > self.max_nodes:
-            raise ValueError(
-                f"exploration_kwargs['depth']: {n_actions} actions ** depth {self.depth} = {n_actions**self.depth} "
-                f"predicted states a step, above max_nodes={self.max_nodes}; lower the depth or raise max_nodes"
-            )
+        total = width = 0
+        for _ in range(self.depth):  # stops at the first level above max_nodes: never a number of depth digits
+            width = width * n_actions if width else n_actions
+            total += width
+            if total > self.max_nodes:
+                count = f"{search_size(n_actions, self.depth):,}" if self.depth <= 1000 else f"more than {self.max_nodes:,}"
+                raise ValueError(
+                    f"exploration_kwargs['depth']: {n_actions} actions to depth {self.depth} predict {count} states a "
+                    f"step, more than exploration_kwargs['max_nodes']={self.max_nodes:,}; lower the depth or raise "
+                    "max_nodes"
+                )
 
 
 class _Episode:
@@ -299,7 +321,7 @@ class NoveltyExplorer:
     """
     The state of novelty exploration during ``learn()`` (see :class:`NoveltyExploration`): the policy's copy, the
     encoded sample of the replay buffer and, per environment, whether its episode explores and what it reached.
-    Every step's cost is bounded by the settings: one search of ``n_actions ** depth`` states against at most
+    Every step's cost is bounded by the settings: one search of :func:`search_size` states against at most
     ``2 * memory_size`` known ones, whatever the buffer's size.
 
     :param settings: the settings
@@ -349,7 +371,8 @@ class NoveltyExplorer:
         self.explores[env] = np.random.rand() < self.settings.episode_fraction
         self.episodes_started += 1
         self.episodes_explored += int(self.explores[env])
-        self.episodes[env] = _Episode(observation, self.settings.memory_size) if self.explores[env] else None
+        # a copy: the observation is a view of the step's array of every environment, which it would keep alive
+        self.episodes[env] = _Episode(np.array(observation), self.settings.memory_size) if self.explores[env] else None
 
     def act(self, actions: np.ndarray) -> np.ndarray:
         """
@@ -377,6 +400,12 @@ class NoveltyExplorer:
             )
             known = th.cat([self.known, episode.encoded])
             action, scores = novelty_plan(self.copy, root, known, self.settings.depth, self.settings.along_path, observed)  # type: ignore[arg-type]
+            if not th.isfinite(scores).all():
+                raise FloatingPointError(
+                    f"exploration='novelty': non-finite novelty scores {scores[0].tolist()} (environment {env}, its "
+                    f"episode's step {len(episode.moves)}): the abstract states of the observation or of the replay "
+                    "buffer's sample are NaN or infinite (non-finite observations, or weights that diverged)"
+                )
             actions[env] = int(action[0]) if not self.settings.random_ties else self._draw_tie(scores[0])
         return actions
 
@@ -405,4 +434,4 @@ class NoveltyExplorer:
             elif self.explores[env]:
                 episode = self.episodes[env]
                 assert episode is not None
-                episode.step(int(np.asarray(actions).reshape(-1)[env]), new_observations[env])
+                episode.step(int(np.asarray(actions).reshape(-1)[env]), np.array(new_observations[env]))

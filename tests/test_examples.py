@@ -5,6 +5,7 @@ each script run end to end at a tiny size. The end-to-end runs that take more th
 """
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
@@ -28,6 +29,7 @@ from examples import (
     transfer,
 )
 from sb3_crar import CRAR
+from sb3_crar.exploration import NoveltyExploration
 from sb3_crar.metrics import neighbour_r2
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -197,7 +199,12 @@ def test_exploration_online_runs_tiny_and_compares_runs_of_two_caps(tmp_path, ru
     long, short = (json.loads((tmp_path / f / "runs" / "online_seed0.json").read_text()) for f in ("long", "short"))
     assert long["max_steps"] == 120 and short["meta"]["argv"][-1] == str(tmp_path / "short") and short["meta"]["commit"]
     assert set(long["arms"]) == set(exploration_online.ARMS)
-    assert long["novelty_settings"] == {"episode_fraction": 1.0, "random_ties": True}
+    # every setting of the option is recorded, the defaults too
+    assert long["novelty_settings"] == {
+        **dataclasses.asdict(NoveltyExploration()),
+        "episode_fraction": 1.0,
+        "random_ties": True,
+    }
     for arm in exploration_online.ARMS:
         # a run's first steps do not depend on its cap (what comparing runs of two caps relies on)
         assert long["arms"][arm]["cells_visited_by_step"][:1] == short["arms"][arm]["cells_visited_by_step"]
@@ -513,12 +520,10 @@ def test_minigrid_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
     run_example("minigrid", "--threads", "1", *args, "--algo", "crar", "crar_novelty", "dqn", "--output-dir", str(tmp_path))
     folder = tmp_path / "runs" / "MiniGrid-Empty-5x5-v0"
     novelty = json.loads((folder / "crar_novelty_seed0.json").read_text())
-    assert novelty["settings"]["novelty"] == {
-        "depth": 3,
-        "episode_fraction": 0.5,
-        "memory_size": 1000,
-        "refresh_interval": 1000,
-    }
+    # every setting of the option is recorded, the defaults too
+    from examples.minigrid import NOVELTY
+
+    assert novelty["settings"]["novelty"] == {**dataclasses.asdict(NoveltyExploration()), **NOVELTY}
     assert set(novelty["final_epsilon"]) == {"epsilon", "crar_novelty"} and novelty["final_epsilon"]["epsilon"] == 0.05
     (folder / "crar_novelty_seed0.json").unlink()  # the aggregation below compares CRAR with DQN
     for algo in ("crar", "dqn"):

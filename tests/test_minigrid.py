@@ -17,7 +17,7 @@ from torch import nn
 from examples import minigrid as minigrid_example
 from sb3_crar import CRAR
 
-ZOO_ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0")
+ZOO_ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0", "MiniGrid-KeyCorridorS3R1-v0")
 
 
 def test_crar_envs_imports_without_minigrid():
@@ -66,8 +66,9 @@ def test_zoo_entries_use_the_wrapper_and_the_strided_encoder():
         wrapper = rl_zoo3_utils.get_wrapper_class(entry)  # how the zoo reads env_wrapper
         env = wrapper(gym.make(env_id))
         assert env.observation_space.shape[0] == 3 and env.observation_space.dtype == np.uint8
-    model = CRAR("CnnPolicy", env, buffer_size=10, policy_kwargs=policy_kwargs)
-    assert [conv.stride for conv in model.policy.encoder.trunk if isinstance(conv, nn.Conv2d)] == [(4, 4), (2, 2), (1, 1)]
+        model = CRAR("CnnPolicy", env, buffer_size=10, policy_kwargs=policy_kwargs)  # the images fit the convolutions
+        strides = [conv.stride for conv in model.policy.encoder.trunk if isinstance(conv, nn.Conv2d)]
+        assert strides == [(4, 4), (2, 2), (1, 1)]
 
 
 def test_zoo_trains_on_minigrid(tmp_path):

@@ -37,6 +37,14 @@ def novelty_model(make_crar: Callable[..., CRAR], **changes: Any) -> CRAR:
     return make_crar(**kwargs)
 
 
+def first_episode_start(model: CRAR, step: int, env: int = 0) -> int:
+    """The first step at or after ``step`` (a position of the replay buffer) that begins an episode of environment
+    ``env`` (from the buffer's ``dones``): where novelty exploration can begin in that environment."""
+    assert model.replay_buffer is not None
+    dones = model.replay_buffer.dones[: model.replay_buffer.size(), env]
+    return step + int(np.flatnonzero(dones[step - 1 :])[0])
+
+
 @pytest.fixture
 def planner_calls(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
     """Every call of the novelty planner during ``learn()``: the sizes of its known set and of its observed moves."""
@@ -56,7 +64,10 @@ def planner_calls(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
     [
         (dict(depth=0), "exploration_kwargs['depth']: must be an integer >= 1"),
         (dict(depth=2.0), "exploration_kwargs['depth']: must be an integer >= 1"),
-        (dict(depth=14), "exploration_kwargs['depth']: 2 actions ** depth 14 = 16384"),
+        # every level of the search counts: 2 + 4 + ... + 2 ** 13 = 16382 (2 ** 13 alone is 8192)
+        (dict(depth=13), "exploration_kwargs['depth']: 2 actions to depth 13 predict 16,382 states a step, more than "),
+        (dict(depth=10**6), "2 actions to depth 1000000 predict more than 10,000 states a step"),  # no 10**6-bit number
+        (dict(depth=3, max_nodes=13), "2 actions to depth 3 predict 14 states a step, more than exploration_kwargs['max_nod"),
         (dict(episode_fraction=-0.1), "exploration_kwargs['episode_fraction']: must be in [0.0, 1.0]"),
         (dict(episode_fraction=1.5), "exploration_kwargs['episode_fraction']: must be in [0.0, 1.0]"),
         (dict(episode_fraction=float("nan")), "exploration_kwargs['episode_fraction']"),
@@ -88,8 +99,10 @@ def test_the_planner_sees_a_bounded_memory_while_the_buffer_grows(
 ) -> None:
     model = novelty_model(make_crar).learn(400)
     assert model.replay_buffer is not None and model.replay_buffer.size() == 400
-    # one call per step from learning_starts on (every episode explores), never more than 16 + 16 known states
-    assert len(planner_calls) == 300
+    # one call per step from the first episode begun at or after learning_starts (every episode explores), never
+    # more than 16 + 16 known states
+    start = first_episode_start(model, 100)
+    assert 100 < start < 150 and len(planner_calls) == 400 - start
     assert all(16 < call["known"] <= 32 for call in planner_calls)
     assert max(call["known"] for call in planner_calls) == 32  # the episode's part reached its limit
     assert max(call["observed"] for call in planner_calls) == 15  # the moves between its 16 last states
@@ -100,11 +113,20 @@ def test_its_actions_are_taken_in_exploring_episodes_only(
     make_crar: Callable[..., CRAR], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # a planner that always answers 1, where the usual policy of a model that does not act at random never does
-    monkeypatch.setattr(exploration_module, "novelty_plan", lambda *args, **kwargs: (th.ones(1, dtype=th.long), None))
+    monkeypatch.setattr(
+        exploration_module,
+        "novelty_plan",
+        lambda copy, *args, **kwargs: (th.ones(1, dtype=th.long), th.eye(copy.n_actions)[1:2]),  # action 1 the most novel
+    )
     monkeypatch.setattr(CRAR, "predict", lambda self, *args, **kwargs: (np.zeros(1, dtype=np.int64), None))
     model = novelty_model(make_crar).learn(300)
     actions = model.replay_buffer.actions[:300, 0, 0]  # type: ignore[union-attr]
-    assert (actions[100:] == 1).all() and (actions[:100] == 0).sum() > 0  # random before learning_starts
+    assert (actions[:100] == 0).sum() > 0  # random before learning_starts
+    # the episode running at learning_starts acts as usual to its end: an episode explores from its start or not at all
+    start = first_episode_start(model, 100)
+    assert start > 100 and (actions[100:start] == 0).all() and (actions[start:] == 1).all()
+    begun = int(model.replay_buffer.dones[start - 1 : 299].sum())  # type: ignore[union-attr]
+    assert model._explorer is not None and model._explorer.episodes_started == begun  # counted from their start
     never = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.0}).learn(300)
     assert (never.replay_buffer.actions[100:300, 0, 0] == 0).all()  # type: ignore[union-attr]
 
@@ -118,14 +140,19 @@ def test_ties_go_to_the_smallest_action_or_at_random(make_crar: Callable[..., CR
         "novelty_plan",
         lambda *args, **kwargs: (scores[chosen["now"]].argmax(dim=1), scores[chosen["now"]]),
     )
-    first = novelty_model(make_crar).learn(300)
-    assert (first.replay_buffer.actions[100:300, 0, 0] == 0).all()  # type: ignore[union-attr]
-    drawn = novelty_model(make_crar, exploration_kwargs={"random_ties": True}).learn(300)
-    counts = np.bincount(drawn.replay_buffer.actions[100:300, 0, 0].astype(int), minlength=2)  # type: ignore[union-attr]
-    assert counts.min() > 60  # about 100 each of 200 steps
+
+    def explored(model: CRAR) -> np.ndarray:
+        """The actions of the exploring episodes: from the first one begun after learning_starts."""
+        return model.replay_buffer.actions[first_episode_start(model, 100) : 300, 0, 0]  # type: ignore[union-attr]
+
+    first = novelty_model(make_crar, exploration_kwargs={"random_ties": False}).learn(300)
+    assert (explored(first) == 0).all()
+    drawn = novelty_model(make_crar).learn(300)  # random_ties=True, the default
+    counts = np.bincount(explored(drawn).astype(int), minlength=2)
+    assert counts.min() > 0.3 * len(explored(drawn))  # about half each
     chosen["now"] = "one"
-    best = novelty_model(make_crar, exploration_kwargs={"random_ties": True}).learn(300)
-    assert (best.replay_buffer.actions[100:300, 0, 0] == 1).all()  # type: ignore[union-attr]
+    best = novelty_model(make_crar).learn(300)
+    assert (explored(best) == 1).all()
 
 
 def test_epsilon_of_the_steps_are_random_in_exploring_episodes(
@@ -189,7 +216,9 @@ def test_several_environments_explore_each_their_own_episode(
     env = make_vec_env("CartPole-v1", n_envs=2, seed=0)
     model = novelty_model(make_crar, env=env).learn(400)
     assert model._explorer is not None and len(model._explorer.episodes) == 2
-    assert len(planner_calls) == 400 - 100  # both environments, every step from learning_starts on
+    # both environments, every step from the first episode each begins at or after learning_starts (step 50 of 200)
+    starts = [first_episode_start(model, 50, env) for env in (0, 1)]
+    assert all(50 < start < 100 for start in starts) and len(planner_calls) == sum(200 - start for start in starts)
 
 
 def test_save_and_load_keep_the_option(make_crar: Callable[..., CRAR], tmp_path: Path) -> None:
@@ -205,3 +234,25 @@ def test_save_and_load_keep_the_option(make_crar: Callable[..., CRAR], tmp_path:
     assert loaded._explorer is not None
     with pytest.raises(ValueError, match=r"exploration_kwargs\['depth'\]"):
         CRAR.load(tmp_path / "novelty", exploration_kwargs={"depth": 0})
+    # back to the paper's epsilon-greedy exploration: the saved novelty settings go with the saved mode
+    plain = CRAR.load(tmp_path / "novelty", exploration="epsilon")
+    assert plain.exploration == "epsilon" and plain._novelty is None and plain.exploration_kwargs is None
+
+
+def test_non_finite_novelty_scores_fail_with_a_clear_error(
+    make_crar: Callable[..., CRAR], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # as where the observations or the weights hold NaN: the tie rule would otherwise fail on an empty argmax
+    monkeypatch.setattr(
+        exploration_module, "novelty_plan", lambda *args, **kwargs: (th.zeros(1, dtype=th.long), th.full((1, 2), th.nan))
+    )
+    with pytest.raises(FloatingPointError, match=r"exploration='novelty': non-finite novelty scores \[nan, nan\]"):
+        novelty_model(make_crar).learn(300)
+
+
+def test_an_episode_keeps_copies_of_its_observations(make_crar: Callable[..., CRAR]) -> None:
+    # not views of each step's array of every environment, which the episode would keep alive
+    model = novelty_model(make_crar, env=make_vec_env("CartPole-v1", n_envs=2, seed=0)).learn(300)
+    assert model._explorer is not None
+    kept = [obs for episode in model._explorer.episodes if episode is not None for obs in episode.observations]
+    assert kept and all(obs.base is None and obs.shape == (4,) for obs in kept)

@@ -201,6 +201,8 @@ EXPLORATION_100K_RUN = "results/exploration_100k/runs/crar_seed0.json"
 EMPTY_5X5 = "results/minigrid/Empty-5x5/summary.json"
 EMPTY_8X8 = "results/minigrid/Empty-8x8/summary.json"
 DOORKEY_5X5 = "results/minigrid/DoorKey-5x5/summary.json"
+#: The option with ``random_ties=True`` (its default since), on DoorKey-5x5.
+DOORKEY_TIES = "results/minigrid_random_ties/DoorKey-5x5/summary.json"
 STOPGRAD_CATCHER = "results/stop_gradient/catcher_15k_stopgrad.json"
 DEFAULT_CATCHER = "results/stop_gradient/catcher_15k.json"
 STOPGRAD_MAZE = "results/stop_gradient/simple_maze_quick_stopgrad/results.json"
@@ -209,6 +211,8 @@ MAZE_SEED0 = "results/simple_maze_quick/results.json"
 KEY_MAZE_14K = "results/key_maze/summary.json"
 BENCH = "benchmarks/results/bench.json"
 ONLINE = "results/exploration_online/summary.json"
+#: MiniGrid KeyCorridorS3R1 (issue 30's harder task), the same four agents as DoorKey-5x5, seeds as they land.
+KEYCORRIDOR = "results/minigrid/KeyCorridorS3R1/summary.json"
 ONLINE_TIES = "results/exploration_online_random_ties/summary.json"
 
 
@@ -256,6 +260,8 @@ def minigrid_solved() -> str:
 
 #: The agents of the DoorKey-5x5 comparison, CRAR with novelty exploration first.
 DOORKEY_ALGOS = ("crar_novelty", "crar", "dqn", "ppo_zoo")
+#: The agents with KeyCorridorS3R1 runs.
+KEYCORRIDOR_ALGOS = DOORKEY_ALGOS
 
 
 def doorkey_all_zero() -> str:
@@ -269,6 +275,23 @@ def doorkey_all_zero() -> str:
     }
     assert len(texts) == 1 and set(algos) == set(DOORKEY_ALGOS), f"the DoorKey agents' final returns differ: {texts}"
     return f"{texts.pop()} for each of the four"
+
+
+def keycorridor_all_zero() -> str:
+    """ "0.000 in every run": where every KeyCorridorS3R1 run of every agent scored 0, deterministic and with
+    epsilon 0.05 (the row's wording says so; a run above 0 fails here, to be written otherwise)."""
+    algos = load(KEYCORRIDOR)["algos"]
+    scores = [
+        value for entry in algos.values() for key in ("final_return", "final_return_epsilon") for value in entry[key]["values"]
+    ]
+    assert set(algos) == set(KEYCORRIDOR_ALGOS) and scores and not any(scores), f"a KeyCorridorS3R1 run scored: {scores}"
+    return f"{written(0.0, '.3f')} in every run"
+
+
+def goal_counts(file: str, algo: str, template: str = "{}") -> Derived:
+    """An agent's training episodes that reached the goal, per seed ("reached/episodes", joined with ", ")."""
+    path = f"algos/{algo}/training_goal"
+    return Derived(f"{file}: {path}", lambda: template.format(", ".join(lookup(file, path))))
 
 
 def evaluations(values: list[float], steps: list[int], style: str) -> str:
@@ -327,7 +350,7 @@ class Row:
     ours: tuple[Source, ...]
     seeds: tuple[tuple[str, str], ...]
     length: Length
-    statistic: str  # "mean", "iqm" or "one run" (no interval)
+    statistic: str  # "mean", "iqm", "one run" or "per seed" (no interval: each run's number)
     allowed: tuple[str, ...] = ()
 
 
@@ -578,6 +601,7 @@ README_ROWS: dict[str, Row] = {
         ours=(
             Derived(f"{DOORKEY_5X5}: algos/*/final_return and final_return_epsilon", doorkey_all_zero),
             mean(DOORKEY_5X5, "algos/crar_novelty/training_goal_share"),
+            mean(DOORKEY_TIES, "algos/crar_novelty/training_goal_share", template="with `random_ties=True` {}"),
             mean(DOORKEY_5X5, "algos/crar/training_goal_share", template="vs CRAR {}"),
             mean(DOORKEY_5X5, "algos/dqn/training_goal_share", template="DQN {}"),
             mean(DOORKEY_5X5, "algos/ppo_zoo/training_goal_share", template="PPO {}"),
@@ -587,6 +611,19 @@ README_ROWS: dict[str, Row] = {
         statistic="mean",
         # the zoo's published number (its benchmark table), no file of this project
         allowed=("the zoo publishes 0.96", "ε = 0.05"),
+    ),
+    "Beyond the paper: MiniGrid KeyCorridorS3R1": Row(
+        ours=(
+            Derived(f"{KEYCORRIDOR}: algos/*/final_return/values and final_return_epsilon/values", keycorridor_all_zero),
+            goal_counts(KEYCORRIDOR, "crar_novelty", "with novelty exploration {}"),
+            goal_counts(KEYCORRIDOR, "crar", "CRAR {}"),
+            goal_counts(KEYCORRIDOR, "dqn", "DQN {}"),
+            goal_counts(KEYCORRIDOR, "ppo_zoo", "PPO {}"),
+        ),
+        seeds=tuple((KEYCORRIDOR, f"algos/{algo}/seeds") for algo in KEYCORRIDOR_ALGOS),
+        length=Length((Num(KEYCORRIDOR, "timesteps", "k"),), None),
+        statistic="per seed",
+        allowed=("KeyCorridorS3R1", "ε = 0.05"),
     ),
     "Beyond the paper: Fig. 7's setting online": Row(
         ours=(
@@ -744,7 +781,7 @@ def test_readme_length_cell(prefix: str) -> None:
 
 
 #: What a "statistic" column of the README's table (if it has one) writes for each kind of row.
-STATISTIC_CELL = {"mean": "mean [95 % CI]", "iqm": "IQM [95 % CI]", "one run": "one run"}
+STATISTIC_CELL = {"mean": "mean [95 % CI]", "iqm": "IQM [95 % CI]", "one run": "one run", "per seed": "per seed"}
 
 
 @pytest.mark.parametrize("prefix", list(README_ROWS))
@@ -756,9 +793,10 @@ def test_readme_row_statistic(prefix: str) -> None:
     if any(cell.lower().startswith("statistic") for cell in header):  # a column that names each row's statistic
         assert readme_rows()[prefix][column(header, "statistic")] == STATISTIC_CELL[spec.statistic]
     intervals = [source.path.rsplit("/", 1)[-1] for source in spec.ours if isinstance(source, Num) and source.ci]
-    if spec.statistic == "one run":
+    if spec.statistic in ("one run", "per seed"):
         assert not intervals
-        assert {seed_count(file, path) for file, path in spec.seeds} == {1}
+        if spec.statistic == "one run":
+            assert {seed_count(file, path) for file, path in spec.seeds} == {1}
     else:
         assert intervals and set(intervals) == {spec.statistic}, intervals
 
@@ -929,15 +967,34 @@ def stop_gradient_row(experiment: str, *paths: str, fmt: str = ".3f") -> dict[in
     return cells(tuple(Num(default, path, fmt) for path in paths), tuple(Num(stopgrad, path, fmt) for path in paths))
 
 
-def doorkey_row(algo: str) -> dict[int, Cell]:
+def doorkey_row(algo: str, file: str = DOORKEY_5X5) -> dict[int, Cell]:
     """A row of the DoorKey-5x5 table of the novelty section: the final return, deterministic and with epsilon,
     the training episodes that reached the goal per seed ("reached/episodes") and their share."""
     base = f"algos/{algo}"
     return cells(
-        mean(DOORKEY_5X5, f"{base}/final_return"),
-        mean(DOORKEY_5X5, f"{base}/final_return_epsilon"),
-        Derived(f"{DOORKEY_5X5}: {base}/training_goal", lambda: ", ".join(lookup(DOORKEY_5X5, f"{base}/training_goal"))),
-        mean(DOORKEY_5X5, f"{base}/training_goal_share"),
+        mean(file, f"{base}/final_return"),
+        mean(file, f"{base}/final_return_epsilon"),
+        goal_counts(file, algo),
+        mean(file, f"{base}/training_goal_share"),
+    )
+
+
+def keycorridor_row(algo: str) -> dict[int, Cell]:
+    """A row of the KeyCorridorS3R1 table: the seeds, and per seed the final return (deterministic, with epsilon),
+    the training episodes that reached the goal and the training time."""
+    base = f"algos/{algo}"
+
+    def values(path: str, fmt: str) -> Derived:
+        return Derived(
+            f"{KEYCORRIDOR}: {base}/{path}", lambda: ", ".join(written(v, fmt) for v in lookup(KEYCORRIDOR, f"{base}/{path}"))
+        )
+
+    return cells(
+        Seeds(KEYCORRIDOR, f"{base}/seeds", listed=True),
+        values("final_return/values", ".3f"),
+        values("final_return_epsilon/values", ".3f"),
+        goal_counts(KEYCORRIDOR, algo),
+        values("train_seconds", ".0f"),
     )
 
 
@@ -1026,7 +1083,18 @@ DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
     ),
     "| agent | final return, mean [95 % CI] | with epsilon 0.05 | training episodes reaching the goal, per seed "
     "| their share, mean [95 % CI] |": tuple(
-        (label, doorkey_row(algo))
+        (label, doorkey_row(algo, file))
+        for label, algo, file in (
+            ("CRAR, novelty exploration", "crar_novelty", DOORKEY_5X5),
+            ("CRAR, novelty exploration, `random_ties=True`", "crar_novelty", DOORKEY_TIES),
+            ("CRAR, epsilon-greedy", "crar", DOORKEY_5X5),
+            ("DQN, same encoder", "dqn", DOORKEY_5X5),
+            ("PPO, the zoo's entry", "ppo_zoo", DOORKEY_5X5),
+        )
+    ),
+    "| agent | seeds | final return, per seed | with epsilon 0.05, per seed | training episodes reaching the goal, "
+    "per seed | training time (s), per seed |": tuple(
+        (label, keycorridor_row(algo))
         for label, algo in (
             ("CRAR, novelty exploration", "crar_novelty"),
             ("CRAR, epsilon-greedy", "crar"),
@@ -1217,6 +1285,56 @@ def test_the_doorkey_novelty_runs_in_the_docs_are_their_run_files() -> None:
     lowest = min(algos["crar_novelty"]["training_goal_share"]["values"])
     assert all(lowest > max(algos[other]["training_goal_share"]["values"]) for other in ("crar", "dqn", "ppo_zoo"))
     assert "Every seed of the option reached the goal in a larger share of its training episodes than every seed" in text
+
+
+def test_the_doorkey_random_ties_runs_in_the_docs_are_their_run_files() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    runs = [
+        load(f"results/minigrid_random_ties/runs/MiniGrid-DoorKey-5x5-v0/crar_novelty_seed{seed}.json") for seed in (0, 1, 2)
+    ]
+    assert {run["meta"]["commit"] for run in runs} == {"45a94e1"} and "seeds 0, 1, 2 from `45a94e1`" in text
+    assert all(run["settings"]["novelty"]["random_ties"] is True for run in runs)
+    assert all(row["crar_novelty"] == 0 for run in runs for row in run["history"])
+    seconds = [f"{run['speed']['train_seconds']:.0f}" for run in runs]
+    assert f"Training took {seconds[0]}, {seconds[1]} and {seconds[2]} s, two runs side by side" in text
+    ties, others = load(DOORKEY_TIES)["algos"], load(DOORKEY_5X5)["algos"]
+    lowest = min(ties["crar_novelty"]["training_goal_share"]["values"])
+    assert all(lowest > max(others[other]["training_goal_share"]["values"]) for other in ("crar", "dqn", "ppo_zoo"))
+    assert "every seed of it is still above every seed of the three other agents" in text
+    # "overlaps that of ties to the smallest action"
+    a, b = ties["crar_novelty"]["training_goal_share"]["mean_ci"], others["crar_novelty"]["training_goal_share"]["mean_ci"]
+    assert a[1] >= b[0] and b[1] >= a[0]
+
+
+def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    summary = load(KEYCORRIDOR)
+    runs = [load(f"results/minigrid/runs/{summary['env_id']}/{run['file']}") for run in summary["runs"]]
+    assert {run["meta"]["commit"] for run in runs} == {"c721254"} and "all from `c721254`" in text
+    assert all(int(float(run["settings"]["n_timesteps"])) == 200_000 for run in runs) and "the same 2×10⁵" in text
+    algos = summary["algos"]
+    novelty = load(f"results/minigrid/runs/{summary['env_id']}/crar_novelty_seed0.json")["training"]
+    dqn = load(f"results/minigrid/runs/{summary['env_id']}/dqn_seed0.json")["training"]
+    reached = novelty["episodes_reaching_goal"]
+    crar = load(f"results/minigrid/runs/{summary['env_id']}/crar_seed0.json")["training"]["episodes_reaching_goal"]
+    assert (
+        f"about ten times as often as DQN's ({reached} against {dqn['episodes_reaching_goal']}, of about 750 each; "
+        f"epsilon-greedy CRAR's: {crar})" in text
+    )
+    assert round(reached / dqn["episodes_reaching_goal"]) == 10 and abs(novelty["episodes"] - 750) < 30 > abs(
+        dqn["episodes"] - 750
+    )
+    ppo = [int(count.split("/")[0]) for count in algos["ppo_zoo"]["training_goal"]]
+    assert "more often than any of the three PPO seeds'" in text and reached > max(ppo) and len(ppo) == 3
+    assert len(algos["crar_novelty"]["seeds"]) == 1 and "on one seed" in text.lower()
+    assert (
+        f"Of the option's {novelty['episodes_after_learning_starts']} episodes begun after `learning_starts`, "
+        f"{novelty['novelty_episodes']} explored" in text
+    )
+    crar_md = " ".join((ROOT / "docs" / "crar.md").read_text(encoding="utf-8").split())
+    assert f"so far: {reached} goal-reaching training episodes against DQN's {dqn['episodes_reaching_goal']}" in crar_md
+    minutes = algos["crar_novelty"]["train_seconds"][0] / 60
+    assert abs(minutes - 80) < 5 and "about 80 minutes on one core" in text
 
 
 def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:

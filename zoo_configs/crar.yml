@@ -136,6 +136,15 @@ MiniGrid-FourRooms-v0:
         tile_size: 4
   n_timesteps: !!float 1e6
 
+# 7x3 cells: a key, a locked door and a ball to pick up behind it (270 steps an episode); the zoo's PPO entry trains
+# 5e5 steps. 12 pixels per cell (36x84 images): NatureCNN's convolutions need 36 rows.
+MiniGrid-KeyCorridorS3R1-v0:
+  <<: *minigrid-defaults
+  env_wrapper:
+    - crar_envs.MiniGridPixels:
+        tile_size: 12
+  n_timesteps: !!float 2e5
+
 # Any other environment with vector observations and discrete actions: the paper's settings, epsilon-greedy.
 # (Image observations: pass `-params policy:CnnPolicy`.)
 default:
