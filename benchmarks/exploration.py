@@ -11,9 +11,12 @@ transitions first, then ``learn()`` with no gradient step (``gradient_steps=0``)
   64 predicted states a step, against 1000 states of the buffer plus the episode's; a refresh of the planner's copy and
   sample every 1000 environment steps, inside the timed steps when there are that many).
 
-Each row is one model timed after a warm-up of 100 steps (which builds the explorer and does its first refresh).
+Each row is one model, warmed up by 100 steps (which build the explorer and do its first refresh), then timed in
+:data:`ROUNDS` rounds of the budget's steps; the four models (two modes at two sizes) take their rounds in turn, so
+that a change of the machine's speed during the benchmark falls on all of them, and a row reports the median round.
 """
 
+import statistics
 import time
 from typing import Any
 
@@ -21,43 +24,61 @@ from benchmarks.helpers import SEED, Budget, table
 
 ENV_ID = "CRAR/KeyMaze-v0"
 WARMUP_STEPS = 100
+#: Timed rounds per model (the row is their median).
+ROUNDS = 3
+MODES = ("epsilon", "novelty")
 
 
-def acting_cost(buffer_size: int, steps: int, device: str = "cpu") -> list[dict[str, Any]]:
+def acting_cost(buffer_sizes: tuple[int, ...], steps: int, device: str = "cpu") -> list[dict[str, Any]]:
     """
-    Time ``steps`` environment steps of acting, with and without novelty exploration, on a full buffer.
+    Time ``steps`` environment steps of acting, with and without novelty exploration, on a full buffer of each size,
+    in :data:`ROUNDS` interleaved rounds.
 
-    :param buffer_size: the replay buffer's size (filled with random transitions before timing)
-    :param steps: environment steps timed per mode
+    :param buffer_sizes: the replay buffer sizes (each filled with random transitions before timing)
+    :param steps: environment steps timed per round and model
     :param device: the models' device
-    :return: one row per mode: ``{"mode", "buffer", "device", "us_per_step"}``
+    :return: one row per size and mode: ``{"mode", "buffer", "device", "us_per_step", "rounds_us_per_step"}``, the
+        first the median of the rounds
     """
     from sb3_crar import CRAR
 
-    common: dict[str, Any] = dict(
-        buffer_size=buffer_size,
-        gradient_steps=0,
-        planning_depth=1,
-        exploration_initial_eps=0.0,
-        exploration_final_eps=0.0,
-        seed=SEED,
-        device=device,
-    )
-    filled = CRAR("CnnPolicy", ENV_ID, learning_starts=buffer_size, **common)
-    filled.learn(buffer_size)  # random actions until learning_starts: a full buffer of random transitions
-    rows = []
-    for mode in ("epsilon", "novelty"):
-        settings: dict[str, Any] = (
-            {"exploration": "novelty", "exploration_kwargs": {"episode_fraction": 1.0}} if mode == "novelty" else {}
+    models: dict[tuple[str, int], CRAR] = {}
+    for buffer_size in buffer_sizes:
+        common: dict[str, Any] = dict(
+            buffer_size=buffer_size,
+            gradient_steps=0,
+            planning_depth=1,
+            exploration_initial_eps=0.0,
+            exploration_final_eps=0.0,
+            seed=SEED,
+            device=device,
         )
-        model = CRAR("CnnPolicy", ENV_ID, learning_starts=0, **common, **settings)
-        model.replay_buffer = filled.replay_buffer
-        model.learn(WARMUP_STEPS)
-        start = time.perf_counter()
-        model.learn(steps, reset_num_timesteps=False)
-        elapsed = time.perf_counter() - start
-        rows.append({"mode": mode, "buffer": buffer_size, "device": str(model.device), "us_per_step": 1e6 * elapsed / steps})
-    return rows
+        filled = CRAR("CnnPolicy", ENV_ID, learning_starts=buffer_size, **common)
+        filled.learn(buffer_size)  # random actions until learning_starts: a full buffer of random transitions
+        for mode in MODES:
+            settings: dict[str, Any] = (
+                {"exploration": "novelty", "exploration_kwargs": {"episode_fraction": 1.0}} if mode == "novelty" else {}
+            )
+            model = CRAR("CnnPolicy", ENV_ID, learning_starts=0, **common, **settings)
+            model.replay_buffer = filled.replay_buffer
+            model.learn(WARMUP_STEPS)
+            models[mode, buffer_size] = model
+    rounds: dict[tuple[str, int], list[float]] = {key: [] for key in models}
+    for _ in range(ROUNDS):
+        for key, model in models.items():
+            start = time.perf_counter()
+            model.learn(steps, reset_num_timesteps=False)
+            rounds[key].append(1e6 * (time.perf_counter() - start) / steps)
+    return [
+        {
+            "mode": mode,
+            "buffer": size,
+            "device": str(models[mode, size].device),
+            "us_per_step": statistics.median(rounds[mode, size]),
+            "rounds_us_per_step": rounds[mode, size],
+        }
+        for mode, size in models
+    ]
 
 
 def bench_exploration(budget: Budget, device: str = "cpu") -> dict[str, Any]:
@@ -66,12 +87,13 @@ def bench_exploration(budget: Budget, device: str = "cpu") -> dict[str, Any]:
     :param device: the models' device
     :return: the section of the results
     """
-    rows = [row for size in budget.explore_buffers for row in acting_cost(size, budget.explore_steps, device)]
+    rows = acting_cost(budget.explore_buffers, budget.explore_steps, device)
     cost = {(row["mode"], row["buffer"]): row["us_per_step"] for row in rows}
     small, large = min(budget.explore_buffers), max(budget.explore_buffers)
     return {
         "env": ENV_ID,
         "timed_steps": budget.explore_steps,
+        "rounds": ROUNDS,
         "rows": rows,
         # per step, novelty over the usual policy at each size, and the novelty step at the largest buffer over the
         # smallest (1: the cost does not grow with the buffer)
@@ -92,7 +114,8 @@ def markdown_exploration(section: dict[str, Any]) -> list[str]:
     lines = [
         '## 5. Acting with `exploration="novelty"`',
         "",
-        f"{section['env']}, {section['timed_steps']} environment steps of acting per row (no gradient step), on a replay "
+        f"{section['env']}, the median of {section.get('rounds', 1)} interleaved rounds of {section['timed_steps']} "
+        "environment steps of acting per row (no gradient step), on a replay "
         "buffer full of random transitions; `epsilon`: planning depth 1 at every step; `novelty`: every episode "
         "explores (depth 3, 1000 known states of the buffer, a refresh every 1000 steps):",
         "",
