@@ -85,7 +85,8 @@ def apply_observed(
     if observed is None or observed.states.shape[0] == 0:
         return predicted
     states = observed.states.flatten(1).to(parents)
-    close = (parents.flatten(1)[:, None, :] - states[None]).abs().amax(dim=2) <= atol  # (N, M)
+    # the largest feature difference of every pair, (N, M), without the (N, M, features) differences in memory
+    close = th.cdist(parents.flatten(1), states, p=float("inf")) <= atol
     match = close & (actions[:, None] == observed.actions.to(actions.device)[None])
     # The last match: argmax of the index among the matches.
     index = th.arange(1, states.shape[0] + 1, device=parents.device) * match

@@ -113,6 +113,25 @@ def test_observed_transitions_replace_predictions():
     assert apply_observed(x, th.tensor([3, 3]), predicted, None) is predicted
 
 
+def test_observed_transitions_match_within_atol_feature_by_feature():
+    # the match is the largest feature difference (not the distance), as the naive (N, M, features) comparison gives
+    gen = th.Generator().manual_seed(0)
+    states = th.randn(50, 2, 3, 4, generator=gen)
+    parents = th.cat([states[:20] + 0.5e-6, states[20:30] + th.tensor(2e-6), th.randn(30, 2, 3, 4, generator=gen)])
+    actions = th.randint(0, 3, (60,), generator=gen)
+    observed = ObservedTransitions(states, th.randint(0, 3, (50,), generator=gen), th.randn(50, 2, 3, 4, generator=gen))
+    predicted = th.zeros(60, 2, 3, 4)
+    close = (parents.flatten(1)[:, None] - states.flatten(1)[None]).abs().amax(dim=2) <= 1e-6
+    match = close & (actions[:, None] == observed.actions[None])
+    expected = predicted.clone()
+    for node in range(60):
+        if match[node].any():
+            expected[node] = observed.next_states[int(th.nonzero(match[node])[-1])]
+    out = apply_observed(parents, actions, predicted, observed)
+    th.testing.assert_close(out, expected, rtol=0, atol=0)
+    assert 0 < int(match.any(dim=1).sum()) <= 20  # some of the close ones matched, none of the others
+
+
 def test_blocked_move_is_not_repeated_once_observed():
     # Known: everything but the states above the origin, so "up" is the novel prediction from the origin.
     model = ShiftModel(SHIFTS)
