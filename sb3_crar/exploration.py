@@ -299,22 +299,35 @@ class NoveltyExploration:
 
 
 class _Episode:
-    """What one environment's novelty episode has reached: its observations, encoded, and its moves between them."""
+    """
+    What one environment's novelty episode has reached: its distinct observations, encoded, and its moves between
+    them. An observation met again is the same state, matched by its bytes, not by its encodings: those of one
+    observation in two batches differ in their last bits (up to 3e-8 on the key maze on a CPU, far more with a GPU's
+    TF32 convolutions, above :func:`apply_observed`'s ``atol``), which would hide a move already made from the search.
+    """
 
     def __init__(self, observation: np.ndarray, limit: int):
         self.limit = limit
         self.observations = [observation]
         self.moves: list[tuple[int, int, int]] = []  # (from, action, to), indices into observations
-        #: the abstract states of the first observations under the explorer's copy (all but the newest, usually)
+        #: the index of the environment's current observation
+        self.current = 0
+        self._index = {observation.tobytes(): 0}
+        #: the abstract states of the first observations under the explorer's copy (all but a new one, usually)
         self.encoded: th.Tensor | None = None
 
     def step(self, action: int, observation: np.ndarray) -> None:
-        self.observations.append(observation)
-        self.moves.append((len(self.observations) - 2, action, len(self.observations) - 1))
+        before = self.current
+        self.current = self._index.setdefault(observation.tobytes(), len(self.observations))
+        if self.current == len(self.observations):  # a new state
+            self.observations.append(observation)
+        self.moves.append((before, action, self.current))
         excess = len(self.observations) - self.limit
-        if excess > 0:  # keep the last ``limit`` states and the moves between them
+        if excess > 0:  # keep the last ``limit`` states and the moves between them (the current one is the newest)
             self.observations = self.observations[excess:]
-            self.moves = [(a - excess, taken, b - excess) for a, taken, b in self.moves if a >= excess]
+            self.moves = [(a - excess, taken, b - excess) for a, taken, b in self.moves if min(a, b) >= excess]
+            self._index = {key: index - excess for key, index in self._index.items() if index >= excess}
+            self.current -= excess
             self.encoded = None if self.encoded is None else self.encoded[excess:]
 
 
@@ -377,7 +390,7 @@ class NoveltyExplorer:
 
     def act(self, actions: np.ndarray) -> np.ndarray:
         """
-        Plan for novelty from each exploring environment's current observation (its episode's newest).
+        Plan for novelty from each exploring environment's current observation.
 
         :param actions: the usual policy's actions, kept for the environments whose episode does not explore
         :return: the actions, the novelty planner's for the exploring environments
@@ -387,14 +400,16 @@ class NoveltyExplorer:
         for env in np.flatnonzero(self.explores):
             episode = self.episodes[env]
             assert episode is not None
-            # encode only what the copy has not encoded yet: after a step, the new observation
+            # encode only what the copy has not encoded yet: after a step to a new state, that state
             done = 0 if episode.encoded is None else episode.encoded.shape[0]
-            new = self._encode(np.stack(episode.observations[done:]))
-            episode.encoded = new if episode.encoded is None else th.cat([episode.encoded, new])
+            if done < len(episode.observations):
+                new = self._encode(np.stack(episode.observations[done:]))
+                episode.encoded = new if episode.encoded is None else th.cat([episode.encoded, new])
+            assert episode.encoded is not None
             if np.random.rand() < self.settings.epsilon:  # NumPy's global generator, as SB3's epsilon-greedy
                 actions[env] = np.random.randint(self.copy.n_actions)  # type: ignore[arg-type]
                 continue
-            root = episode.encoded[-1:]  # the environment's current observation is its episode's newest
+            root = episode.encoded[episode.current : episode.current + 1]
             moves = np.array(episode.moves, dtype=np.int64).reshape(-1, 3)
             observed = ObservedTransitions(
                 episode.encoded[moves[:, 0]], th.as_tensor(moves[:, 1], device=self.known.device), episode.encoded[moves[:, 2]]

@@ -201,6 +201,26 @@ def test_an_episode_keeps_its_last_states_and_the_moves_between_them() -> None:
     assert episode.moves == [(0, 0, 1), (1, 1, 2)]  # 3 -> 4 by action 0, 4 -> 5 by action 1
 
 
+def test_an_observation_met_again_is_the_same_state() -> None:
+    episode = _Episode(np.array([0.0]), limit=10)
+    episode.step(1, np.array([1.0]))  # 0 -> 1
+    episode.step(2, np.array([1.0]))  # a bump: 1 -> 1
+    episode.step(3, np.array([0.0]))  # back: 1 -> 0
+    assert [float(o[0]) for o in episode.observations] == [0.0, 1.0]  # two states, each once
+    assert episode.moves == [(0, 1, 1), (1, 2, 1), (1, 3, 0)] and episode.current == 0
+
+
+def test_a_full_episode_drops_the_moves_to_the_states_it_forgets() -> None:
+    episode = _Episode(np.array([0.0]), limit=2)
+    episode.step(0, np.array([1.0]))
+    episode.step(1, np.array([0.0]))  # back to the first state: 1 -> 0
+    episode.step(0, np.array([2.0]))  # a third state: the first one (0.0) is forgotten, with its moves
+    assert [float(o[0]) for o in episode.observations] == [1.0, 2.0] and episode.current == 1
+    assert episode.moves == []  # 0 -> 1, 1 -> 0 and 0 -> 2 each touched the forgotten state
+    episode.step(1, np.array([1.0]))  # the state 1.0 is still known, by its index after the shift
+    assert episode.moves == [(1, 1, 0)] and episode.current == 0 and len(episode.observations) == 2
+
+
 def test_a_seeded_run_is_reproducible(make_crar: Callable[..., CRAR]) -> None:
     runs = [novelty_model(make_crar, seed=7, exploration_kwargs={"episode_fraction": 0.5}).learn(250) for _ in range(2)]
     buffers = [run.replay_buffer for run in runs]
