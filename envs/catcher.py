@@ -45,6 +45,8 @@ class CatcherEnv(gym.Env[np.ndarray, np.int64]):
     :param render_mode: ``None`` or ``"rgb_array"``
     """
 
+    action_space: spaces.Discrete  # typed as what it is, so that ``.n`` type-checks
+
     # gymnasium.Env declares metadata as a plain class attribute (dict[str, Any]): ClassVar here would clash with it in mypy
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
 

@@ -55,6 +55,8 @@ class KeyMazeEnv(gym.Env[np.ndarray, np.int64]):
     :param max_draws: a maze is redrawn at most this many times at reset before giving up
     """
 
+    action_space: spaces.Discrete  # typed as what it is, so that ``.n`` type-checks
+
     # gymnasium.Env declares metadata as a plain class attribute (dict[str, Any]): ClassVar here would clash with it in mypy
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
 
