@@ -1306,6 +1306,20 @@ def test_the_doorkey_random_ties_runs_in_the_docs_are_their_run_files() -> None:
     assert a[1] >= b[0] and b[1] >= a[0]
 
 
+def test_the_online_runs_with_revisits_as_one_state_repeat_the_random_ties_runs() -> None:
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    for seed in (0, 1, 2):
+        ties = load(f"results/exploration_online_random_ties/runs/online_seed{seed}.json")
+        revisits = load(f"results/exploration_online_revisits/runs/online_seed{seed}.json")
+        assert revisits["meta"]["commit"] == "f5067e5" and revisits["novelty_settings"]["random_ties"] is True
+        untimed = [
+            {key: value for key, value in run["arms"]["novelty"].items() if key != "wall_seconds"} for run in (ties, revisits)
+        ]
+        assert untimed[0] == untimed[1], seed
+    steps = load("results/exploration_online_revisits/summary.json")["arms"]["novelty"]["steps_to_all_cells"]
+    assert f"({steps[0]}, {steps[1]} and {steps[2]} steps to every cell" in text and "(from `f5067e5`" in text
+
+
 def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
     text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
     summary = load(KEYCORRIDOR)
