@@ -5,12 +5,17 @@ into segments records the same for each segment, and the whole run's at its top 
 ``examples.checkpoints.whole_run``). Aggregations (``summary.json``) name their run files instead and are not
 checked here.
 
+Each commit a record names is in this repository's history (where the checkout has it), so that a reader can check
+out the code that produced it.
+
 Files from before these records are listed in :data:`INCOMPLETE` with what they lack; the list may only shrink: a
 file listed there that has become complete fails too, so that the entry is removed.
 """
 
+import functools
 import json
 import re
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +36,34 @@ INCOMPLETE: dict[str, str] = {
     "results/simple_maze_100k_interpretability/results.json": "segments without machine; the top's start is the first "
     "segment's but no list of commits",
 }
+
+
+@functools.cache
+def history() -> bool:
+    """Whether the checkout has its whole history (a git repository, not shallow)."""
+    try:
+        shallow = subprocess.run(
+            ["git", "rev-parse", "--is-shallow-repository"], cwd=ROOT, capture_output=True, text=True, check=True
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return False
+    return shallow.stdout.strip() == "false"
+
+
+@functools.cache
+def in_history(commit: str) -> bool:
+    """:return: whether ``commit`` (a hash, ``+dirty`` left out) names a commit of this repository"""
+    found = subprocess.run(["git", "cat-file", "-e", f"{commit}^{{commit}}"], cwd=ROOT, capture_output=True)
+    return found.returncode == 0
+
+
+def recorded_commits(record: dict[str, Any]) -> set[str]:
+    """:return: every commit a record names: its own, its list of commits and its segments', ``+dirty`` left out"""
+    meta = record.get("meta", record)
+    named = [meta.get("commit"), *(meta.get("commits") or [])]
+    for segments in [meta.get("segments")] + [v.get("segments") for v in record.get("variants", {}).values()]:
+        named += [segment.get("commit") for segment in segments or []]
+    return {commit.split("+")[0] for commit in named if isinstance(commit, str) and COMMIT.fullmatch(commit)}
 
 
 def run_files() -> list[Path]:
@@ -74,11 +107,36 @@ def test_there_are_result_files() -> None:
 @pytest.mark.parametrize("path", run_files(), ids=lambda path: str(path.relative_to(ROOT)))
 def test_each_result_file_records_its_run(path: Path) -> None:
     name = str(path.relative_to(ROOT))
-    found = problems(json.loads(path.read_text()))
+    record = json.loads(path.read_text())
+    found = problems(record)
+    if history():
+        found += [
+            f"commit {commit} (not in this repository)"
+            for commit in sorted(recorded_commits(record))
+            if not in_history(commit)
+        ]
     if name in INCOMPLETE:
         assert found, f"{name} is complete now: remove it from INCOMPLETE"
     else:
         assert not found, f"{name} lacks {found}"
+
+
+@pytest.mark.skipif(not history(), reason="needs the repository's whole history")
+@pytest.mark.parametrize(
+    "path", sorted((ROOT / "benchmarks" / "results").rglob("*.json")), ids=lambda path: str(path.relative_to(ROOT))
+)
+def test_each_benchmark_names_a_commit_of_this_repository(path: Path) -> None:
+    missing = [commit for commit in sorted(recorded_commits(json.loads(path.read_text()))) if not in_history(commit)]
+    assert not missing, f"{path.relative_to(ROOT)} names commits {missing} that are not in this repository"
+
+
+def test_the_commit_check_finds_a_lost_commit() -> None:
+    record = {"meta": {"commit": "0000000+dirty", "segments": [{"commit": "1111111"}, {"commit": "2222222"}]}}
+    assert recorded_commits(record) == {"0000000", "1111111", "2222222"}
+    if history():
+        assert not in_history("0000000") and in_history(
+            subprocess.check_output(["git", "rev-parse", "HEAD"], cwd=ROOT, text=True).strip()
+        )
 
 
 def test_the_incomplete_list_names_committed_files() -> None:

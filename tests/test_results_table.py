@@ -1324,7 +1324,7 @@ def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
     text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
     summary = load(KEYCORRIDOR)
     runs = [load(f"results/minigrid/runs/{summary['env_id']}/{run['file']}") for run in summary["runs"]]
-    assert {run["meta"]["commit"] for run in runs} == {"c721254"} and "all from `c721254`" in text
+    assert {run["meta"]["commit"].split("+")[0] for run in runs} == {"d3fb38a"} and "all from `d3fb38a`" in text
     assert all(int(float(run["settings"]["n_timesteps"])) == 200_000 for run in runs) and "the same 2×10⁵" in text
     algos = summary["algos"]
     novelty = load(f"results/minigrid/runs/{summary['env_id']}/crar_novelty_seed0.json")["training"]
@@ -1332,10 +1332,10 @@ def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
     reached = novelty["episodes_reaching_goal"]
     crar = load(f"results/minigrid/runs/{summary['env_id']}/crar_seed0.json")["training"]["episodes_reaching_goal"]
     assert (
-        f"about ten times as often as DQN's ({reached} against {dqn['episodes_reaching_goal']}, of about 750 each; "
+        f"about seven times as often as DQN's ({reached} against {dqn['episodes_reaching_goal']}, of about 750 each; "
         f"epsilon-greedy CRAR's: {crar})" in text
     )
-    assert round(reached / dqn["episodes_reaching_goal"]) == 10 and abs(novelty["episodes"] - 750) < 30 > abs(
+    assert round(reached / dqn["episodes_reaching_goal"]) == 7 and abs(novelty["episodes"] - 750) < 30 > abs(
         dqn["episodes"] - 750
     )
     ppo = [int(count.split("/")[0]) for count in algos["ppo_zoo"]["training_goal"]]
@@ -1348,7 +1348,8 @@ def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
     crar_md = " ".join((ROOT / "docs" / "crar.md").read_text(encoding="utf-8").split())
     assert f"so far: {reached} goal-reaching training episodes against DQN's {dqn['episodes_reaching_goal']}" in crar_md
     minutes = algos["crar_novelty"]["train_seconds"][0] / 60
-    assert abs(minutes - 80) < 5 and "about 80 minutes on one core" in text
+    assert abs(minutes - 60) < 5 and "about 60 minutes on one core" in text
+    assert f"reached the goal in {reached} training episodes where the first run reached it in 84" in text
 
 
 def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
@@ -1409,3 +1410,16 @@ def test_the_online_exploration_comparisons_in_the_docs_are_the_summary() -> Non
     )
     runs = [load(f"results/exploration_online_random_ties/runs/online_seed{seed}.json") for seed in (0, 1, 2)]
     assert all(run["novelty_settings"] == {"episode_fraction": 1.0, "random_ties": True} for run in runs)
+
+
+def test_the_empty_8x8_goal_counts_in_the_docs_are_the_run_files() -> None:
+    """Empty-8x8's seed 1: goal-reaching training episodes, yet a greedy policy that scores 0 (it loops)."""
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    crar, dqn = (load(f"results/minigrid/runs/MiniGrid-Empty-8x8-v0/{algo}_seed1.json") for algo in ("crar", "dqn"))
+    reached = crar["training"]["episodes_reaching_goal"]
+    assert crar["final"]["crar"] == 0 and dqn["final"]["dqn"] == 0
+    assert (
+        f"in seed 1, {reached} of CRAR's {crar['training']['episodes']} training episodes and "
+        f"{dqn['training']['episodes_reaching_goal']} of DQN's {dqn['training']['episodes']} reached the goal" in text
+    )
+    assert f"CRAR's seed 1 reached the goal in {reached} training episodes and its greedy policy still loops" in text
