@@ -1423,3 +1423,17 @@ def test_the_empty_8x8_goal_counts_in_the_docs_are_the_run_files() -> None:
         f"{dqn['training']['episodes_reaching_goal']} of DQN's {dqn['training']['episodes']} reached the goal" in text
     )
     assert f"CRAR's seed 1 reached the goal in {reached} training episodes and its greedy policy still loops" in text
+
+
+def test_sb3s_dqn_on_doorkey_in_the_docs_is_its_run_files() -> None:
+    """The check of value learning on DoorKey-5x5: SB3's own DQN (512 features), per seed."""
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    folder = ROOT / "results" / "minigrid_dqn_sb3" / "runs" / "MiniGrid-DoorKey-5x5-v0"
+    runs = [json.loads(path.read_text()) for path in sorted(folder.glob("dqn_sb3_seed*.json"))]
+    assert [run["seed"] for run in runs] == list(range(len(runs))) and len(runs) >= 2
+    assert {run["meta"]["commit"].split("+")[0] for run in runs} == {"8a92cb4"} and "from `8a92cb4`" in text
+    finals = ", ".join(f"{run['final']['dqn_sb3']:.3f}" for run in runs)
+    epsilon = ", ".join(f"{run['final_epsilon']['dqn_sb3']:.3f}" for run in runs)
+    goals = ", ".join(f"{run['training']['episodes_reaching_goal']}/{run['training']['episodes']}" for run in runs)
+    assert f"final returns {finals} (with epsilon 0.05: {epsilon})" in text
+    assert f"training episodes reaching the goal {goals}" in text
