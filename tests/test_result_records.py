@@ -66,6 +66,11 @@ def recorded_commits(record: dict[str, Any]) -> set[str]:
     return {commit.split("+")[0] for commit in named if isinstance(commit, str) and COMMIT.fullmatch(commit)}
 
 
+def unknown_commits(record: dict[str, Any]) -> list[str]:
+    """:return: the commits a record names that this repository's history lacks (none where it has no history)"""
+    return [commit for commit in sorted(recorded_commits(record)) if not in_history(commit)] if history() else []
+
+
 def run_files() -> list[Path]:
     """Every committed result file but the aggregations."""
     return sorted(path for path in RESULTS.rglob("*.json") if path.name != "summary.json")
@@ -108,13 +113,7 @@ def test_there_are_result_files() -> None:
 def test_each_result_file_records_its_run(path: Path) -> None:
     name = str(path.relative_to(ROOT))
     record = json.loads(path.read_text())
-    found = problems(record)
-    if history():
-        found += [
-            f"commit {commit} (not in this repository)"
-            for commit in sorted(recorded_commits(record))
-            if not in_history(commit)
-        ]
+    found = problems(record) + [f"commit {commit} (not in this repository)" for commit in unknown_commits(record)]
     if name in INCOMPLETE:
         assert found, f"{name} is complete now: remove it from INCOMPLETE"
     else:
@@ -126,7 +125,7 @@ def test_each_result_file_records_its_run(path: Path) -> None:
     "path", sorted((ROOT / "benchmarks" / "results").rglob("*.json")), ids=lambda path: str(path.relative_to(ROOT))
 )
 def test_each_benchmark_names_a_commit_of_this_repository(path: Path) -> None:
-    missing = [commit for commit in sorted(recorded_commits(json.loads(path.read_text()))) if not in_history(commit)]
+    missing = unknown_commits(json.loads(path.read_text()))
     assert not missing, f"{path.relative_to(ROOT)} names commits {missing} that are not in this repository"
 
 
