@@ -352,6 +352,11 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
                 settings[name] = getattr(args, name)
         if args.tile_size is not None:
             settings["tile_size"] = args.tile_size
+        if args.latent_dim is not None:
+            settings["policy_kwargs"] = {**settings["policy_kwargs"], "latent_dim": args.latent_dim}
+        if args.encoder_net_arch is not None:
+            extractor = {**settings["policy_kwargs"].get("features_extractor_kwargs", {}), "net_arch": args.encoder_net_arch}
+            settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
         if algo == "crar_novelty":
             # every setting of the option, the defaults included, so that the record does not depend on them
             settings["novelty"] = dataclasses.asdict(NoveltyExploration.from_kwargs({**NOVELTY, **args.novelty}))
@@ -562,6 +567,21 @@ def main() -> None:
     parser.add_argument("--buffer-size", type=int, default=None, help="replay buffer size (default: the zoo's)")
     parser.add_argument("--learning-starts", type=int, default=None, help="random steps before training (default: the zoo's)")
     parser.add_argument("--tile-size", type=int, default=None, help="pixels per grid cell (default: the zoo's, 8)")
+    parser.add_argument(
+        "--latent-dim",
+        type=int,
+        default=None,
+        help="features of the abstract state of crar, crar_novelty and dqn (default: the zoo's, 8)",
+    )
+    parser.add_argument(
+        "--encoder-net-arch",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="UNITS",
+        help="hidden layers of the encoder between its convolutions and the abstract state, for crar, crar_novelty and "
+        "dqn (default: the appendix's 200 100 50 10, tanh)",
+    )
     parser.add_argument("--eval-freq", type=int, default=10_000, help="environment steps between evaluations (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     parser.add_argument("--final-episodes", type=int, default=100, help="episodes of the final score")
@@ -582,6 +602,15 @@ def main() -> None:
     if args.aggregate is not None:
         print(summary_markdown(aggregate_runs(args.aggregate, args.output_dir)))
         return
+    if args.latent_dim is not None and args.latent_dim < 1:
+        parser.error(f"--latent-dim: features of the abstract state, an integer >= 1, got {args.latent_dim}")
+    if args.encoder_net_arch is not None and min(args.encoder_net_arch) < 1:
+        parser.error(f"--encoder-net-arch: hidden layer sizes, integers >= 1, got {args.encoder_net_arch}")
+    others = [algo for algo in args.algo if algo in ("dqn_sb3", "ppo_zoo")]  # they build their own encoders
+    for flag in ("latent_dim", "encoder_net_arch"):
+        if getattr(args, flag) is not None and others:
+            name = "--" + flag.replace("_", "-")
+            parser.error(f"{name}: a setting of crar, crar_novelty and dqn only, not of {', '.join(others)}")
     if "ppo_zoo" in args.algo:
         for env_id in args.env:
             zoo_ppo_settings(env_id)  # every environment has an entry, before anything trains

@@ -517,6 +517,7 @@ def test_minigrid_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
     pytest.importorskip("yaml")
     args = ["--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100"]
     args += ["--buffer-size", "200", "--eval-freq", "100", "--eval-episodes", "1", "--final-episodes", "2"]
+    args += ["--latent-dim", "5", "--encoder-net-arch", "16"]
     run_example("minigrid", "--threads", "1", *args, "--algo", "crar", "crar_novelty", "dqn", "--output-dir", str(tmp_path))
     folder = tmp_path / "runs" / "MiniGrid-Empty-5x5-v0"
     novelty = json.loads((folder / "crar_novelty_seed0.json").read_text())
@@ -537,6 +538,11 @@ def test_minigrid_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
         assert 0 <= result["training"]["episodes_reaching_goal"] <= result["training"]["episodes"]
         assert result["settings"]["observation_shape"] == [3, 40, 40] and result["settings"]["gamma"] == 0.9
         assert result["settings"]["dqn_target_update_interval"] == 1000  # 250 gradient steps at train_freq 4
+        # --latent-dim and --encoder-net-arch over the zoo's 8 features and the appendix's dense layers
+        assert (
+            "'latent_dim': 5" in result["settings"]["policy_kwargs"]
+            and "'net_arch': [16]" in result["settings"]["policy_kwargs"]
+        )
     # --aggregate reads them: one interval per algorithm, CRAR against DQN, the curves and the figure
     pytest.importorskip("rliable")
     second = dict(result, seed=1, final={"dqn": 0.5})  # a second DQN seed, its scores set by hand
@@ -590,3 +596,27 @@ def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take():
         timeout=120,
     )
     assert completed.returncode == 2 and "--tile-size: not a setting of --algo ppo_zoo" in completed.stderr
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--latent-dim", "0"], "--latent-dim: features of the abstract state, an integer >= 1, got 0"),
+        (["--latent-dim", "4", "--algo", "crar", "dqn_sb3"], "--latent-dim: a setting of crar, crar_novelty and dqn only"),
+        (["--encoder-net-arch", "64", "0"], "--encoder-net-arch: hidden layer sizes, integers >= 1, got [64, 0]"),
+        (
+            ["--encoder-net-arch", "64", "--algo", "ppo_zoo"],
+            "--encoder-net-arch: a setting of crar, crar_novelty and dqn only",
+        ),
+    ],
+)
+def test_minigrid_refuses_an_encoder_it_cannot_build(args, message):
+    pytest.importorskip("minigrid")
+    completed = subprocess.run(
+        [sys.executable, "-m", "examples.minigrid", *args, "--timesteps", "8"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert completed.returncode == 2 and message in completed.stderr

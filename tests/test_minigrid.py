@@ -107,3 +107,20 @@ def test_zoo_ppo_evaluates_with_the_training_statistics_and_raw_returns():
         minigrid_example.zoo_ppo_settings("MiniGrid-Empty-8x8-v0")
     with pytest.raises(SystemExit, match="normalize="):
         minigrid_example.make_ppo({**settings, "normalize": "dict(norm_obs=True)"}, "MiniGrid-DoorKey-5x5-v0", seed=0)
+
+
+@pytest.mark.parametrize("algo", ["crar", "dqn"])
+def test_the_encoder_settings_reach_crar_and_dqn_alike(algo):
+    """``--latent-dim`` and ``--encoder-net-arch`` (``policy_kwargs`` as :mod:`examples.minigrid` sets them) build the
+    same encoder for CRAR and for DQN: the trunk's features, the given hidden layers, the abstract state."""
+    pytest.importorskip("minigrid")
+    pytest.importorskip("yaml")
+    settings = minigrid_example.zoo_settings("MiniGrid-DoorKey-5x5-v0")
+    extractor = {**settings["policy_kwargs"]["features_extractor_kwargs"], "net_arch": [32]}
+    settings["policy_kwargs"] = {**settings["policy_kwargs"], "latent_dim": 12, "features_extractor_kwargs": extractor}
+    settings["buffer_size"] = 10
+    env = minigrid_example.make_env("MiniGrid-DoorKey-5x5-v0", settings["tile_size"], 0)
+    policy = minigrid_example.make_model(algo, settings, env, 0).policy
+    encoder = policy.encoder if algo == "crar" else policy.q_net.features_extractor
+    sizes = [(layer.in_features, layer.out_features) for layer in encoder.head.modules() if isinstance(layer, nn.Linear)]
+    assert sizes == [(64, 32), (32, 12)]  # NatureCNN's trunk gives 64 features on 40x40 images
