@@ -979,21 +979,20 @@ def doorkey_row(algo: str, file: str = DOORKEY_5X5) -> dict[int, Cell]:
     )
 
 
-def keycorridor_row(algo: str) -> dict[int, Cell]:
-    """A row of the KeyCorridorS3R1 table: the seeds, and per seed the final return (deterministic, with epsilon),
-    the training episodes that reached the goal and the training time."""
+def per_seed_row(algo: str, file: str = KEYCORRIDOR) -> dict[int, Cell]:
+    """A row of a per-seed MiniGrid table (KeyCorridorS3R1): the seeds,
+    and per seed the final return (deterministic, with epsilon), the training episodes that reached the goal and the
+    training time."""
     base = f"algos/{algo}"
 
     def values(path: str, fmt: str) -> Derived:
-        return Derived(
-            f"{KEYCORRIDOR}: {base}/{path}", lambda: ", ".join(written(v, fmt) for v in lookup(KEYCORRIDOR, f"{base}/{path}"))
-        )
+        return Derived(f"{file}: {base}/{path}", lambda: ", ".join(written(v, fmt) for v in lookup(file, f"{base}/{path}")))
 
     return cells(
-        Seeds(KEYCORRIDOR, f"{base}/seeds", listed=True),
+        Seeds(file, f"{base}/seeds", listed=True),
         values("final_return/values", ".3f"),
         values("final_return_epsilon/values", ".3f"),
-        goal_counts(KEYCORRIDOR, algo),
+        goal_counts(file, algo),
         values("train_seconds", ".0f"),
     )
 
@@ -1094,7 +1093,7 @@ DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
     ),
     "| agent | seeds | final return, per seed | with epsilon 0.05, per seed | training episodes reaching the goal, "
     "per seed | training time (s), per seed |": tuple(
-        (label, keycorridor_row(algo))
+        (label, per_seed_row(algo))
         for label, algo in (
             ("CRAR, novelty exploration", "crar_novelty"),
             ("CRAR, epsilon-greedy", "crar"),
@@ -1325,31 +1324,39 @@ def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
     summary = load(KEYCORRIDOR)
     runs = [load(f"results/minigrid/runs/{summary['env_id']}/{run['file']}") for run in summary["runs"]]
     assert {run["meta"]["commit"].split("+")[0] for run in runs} == {"d3fb38a"} and "all from `d3fb38a`" in text
+    dirty = {(run["kind"], run["seed"]) for run in runs if run["meta"]["commit"].endswith("+dirty")}
+    assert dirty == {(run["kind"], run["seed"]) for run in runs if run["kind"] != "crar_novelty"}
+    assert "the option's two runs from a clean tree, the others with `+dirty`" in text
     assert all(int(float(run["settings"]["n_timesteps"])) == 200_000 for run in runs) and "the same 2×10⁵" in text
     algos = summary["algos"]
-    novelty = load(f"results/minigrid/runs/{summary['env_id']}/crar_novelty_seed0.json")["training"]
-    dqn = load(f"results/minigrid/runs/{summary['env_id']}/dqn_seed0.json")["training"]
-    reached = novelty["episodes_reaching_goal"]
-    crar = load(f"results/minigrid/runs/{summary['env_id']}/crar_seed0.json")["training"]["episodes_reaching_goal"]
+    folder = f"results/minigrid/runs/{summary['env_id']}"
+    novelty = [load(f"{folder}/crar_novelty_seed{seed}.json")["training"] for seed in algos["crar_novelty"]["seeds"]]
+    dqn = load(f"{folder}/dqn_seed0.json")["training"]
+    reached = [run["episodes_reaching_goal"] for run in novelty]
+    crar = load(f"{folder}/crar_seed0.json")["training"]["episodes_reaching_goal"]
     assert (
-        f"about seven times as often as DQN's ({reached} against {dqn['episodes_reaching_goal']}, of about 750 each; "
+        f"about seven times as often as DQN's ({reached[0]} against {dqn['episodes_reaching_goal']}, of about 750 each; "
         f"epsilon-greedy CRAR's: {crar})" in text
     )
-    assert round(reached / dqn["episodes_reaching_goal"]) == 7 and abs(novelty["episodes"] - 750) < 30 > abs(
+    assert round(reached[0] / dqn["episodes_reaching_goal"]) == 7 and abs(novelty[0]["episodes"] - 750) < 30 > abs(
         dqn["episodes"] - 750
     )
     ppo = [int(count.split("/")[0]) for count in algos["ppo_zoo"]["training_goal"]]
-    assert "more often than any of the three PPO seeds'" in text and reached > max(ppo) and len(ppo) == 3
-    assert len(algos["crar_novelty"]["seeds"]) == 1 and "on one seed" in text.lower()
-    assert (
-        f"Of the option's {novelty['episodes_after_learning_starts']} episodes begun after `learning_starts`, "
-        f"{novelty['novelty_episodes']} explored" in text
-    )
+    assert "more often than any of the three PPO seeds'" in text and reached[0] > max(ppo) and len(ppo) == 3
+    assert algos["crar_novelty"]["seeds"] == [0, 1] and algos["crar"]["seeds"] == algos["dqn"]["seeds"] == [0]
+    assert f"its seed 1 reached it in {reached[1]} of {novelty[1]['episodes']}, also more often than any PPO seed" in text
+    assert reached[1] > max(ppo) and "With one seed of epsilon-greedy CRAR and of DQN this is no comparison" in text
+    begun = " and ".join(str(run["episodes_after_learning_starts"]) for run in novelty)
+    explored = " and ".join(str(run["novelty_episodes"]) for run in novelty)
+    assert f"Of the option's {begun} episodes begun after `learning_starts`, {explored} explored" in text
     crar_md = " ".join((ROOT / "docs" / "crar.md").read_text(encoding="utf-8").split())
-    assert f"so far: {reached} goal-reaching training episodes against DQN's {dqn['episodes_reaching_goal']}" in crar_md
-    minutes = algos["crar_novelty"]["train_seconds"][0] / 60
-    assert abs(minutes - 60) < 5 and "about 60 minutes on one core" in text
-    assert f"reached the goal in {reached} training episodes where the first run reached it in 84" in text
+    assert (
+        f"two seeds of the option and one of DQN so far: {reached[0]} and {reached[1]} goal-reaching training episodes "
+        f"against DQN's {dqn['episodes_reaching_goal']}" in crar_md
+    )
+    assert all(50 <= seconds / 60 <= 65 for seconds in algos["crar_novelty"]["train_seconds"])
+    assert "takes 50 to 60 minutes on one core" in text
+    assert f"reached the goal in {reached[0]} training episodes where the first run reached it in 84" in text
 
 
 def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
