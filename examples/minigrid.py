@@ -14,6 +14,10 @@ environment without one): CRAR with ``CnnPolicy`` and planning depth 1, and DQN 
 - the same target refresh: CRAR counts ``target_update_interval`` in gradient steps, DQN in environment steps, so
   DQN's is ``target_update_interval * train_freq / gradient_steps``.
 
+``--dqn-q-head linear``, ``--dqn-optimizer sb3``, ``--encoder-activation relu`` and ``--input-range 0 1`` each give
+one of SB3's own DQN's choices instead (one linear Q layer; Adam, gradients clipped at 10; ReLU; images in [0, 1]),
+to find which of them, if any, makes the difference between the two (beyond the paper).
+
 ``--algo ppo_zoo`` adds the yardstick the zoo publishes for MiniGrid: SB3's PPO with the installed rl_zoo3's own
 ``hyperparams/ppo.yml`` entry for the environment (MiniGrid's flat symbolic observation, ``FlatObsWrapper``, not
 pixels; 8 environments; observations and rewards normalised as the zoo does), run here on the same evaluation
@@ -69,6 +73,8 @@ ALGOS = ("crar", "crar_novelty", "dqn", "dqn_sb3", "ppo_zoo")
 #: ``crar_novelty``: CRAR with ``exploration="novelty"`` and these settings (:class:`sb3_crar.exploration.NoveltyExploration`;
 #: ``--novelty KEY=VALUE`` changes one), beyond the paper.
 NOVELTY = {"depth": 3, "episode_fraction": 0.5, "memory_size": 1000, "refresh_interval": 1000}
+#: ``--encoder-activation``: the encoder's activation, the paper's tanh or NatureCNN's ReLU.
+ACTIVATIONS: dict[str, type[th.nn.Module]] = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU}
 #: The random-action probability of the second final score (the deterministic policy's action otherwise).
 FINAL_EPSILON = 0.05
 #: The zoo entry used for an environment that has none.
@@ -202,6 +208,12 @@ def make_model(algo: str, settings: dict[str, Any], env: VecEnv, seed: int) -> B
         return DQN("CnnPolicy", env, target_update_interval=dqn_target_update_interval(settings), seed=seed, **shared)
     net_arch = policy_kwargs.get("net_arch")
     q_hidden = net_arch if isinstance(net_arch, list) else (net_arch or {}).get("q", DEFAULT_NET_ARCH["q"])
+    if settings.get("dqn_q_head", "crar") == "linear":
+        q_hidden = []  # one linear layer from the features to the Q-values, as SB3's DQN
+    if settings.get("dqn_optimizer", "crar") == "sb3":  # SB3's DQN defaults: Adam, gradients clipped at 10
+        optimizer: dict[str, Any] = dict(max_grad_norm=10.0, optimizer_class=th.optim.Adam, optimizer_kwargs={})
+    else:
+        optimizer = dict(max_grad_norm=1.0, optimizer_class=th.optim.RMSprop, optimizer_kwargs=dict(alpha=0.9, eps=1e-4))
     encoder_kwargs = {
         **policy_kwargs.get("features_extractor_kwargs", {}),
         "latent_dim": policy_kwargs.get("latent_dim", 3),
@@ -211,14 +223,14 @@ def make_model(algo: str, settings: dict[str, Any], env: VecEnv, seed: int) -> B
         "CnnPolicy",
         env,
         target_update_interval=dqn_target_update_interval(settings),
-        max_grad_norm=1.0,
+        max_grad_norm=optimizer["max_grad_norm"],
         policy_kwargs=dict(
             features_extractor_class=CRARCnnEncoder,
             features_extractor_kwargs=encoder_kwargs,
             net_arch=q_hidden,
             activation_fn=th.nn.Tanh,
-            optimizer_class=th.optim.RMSprop,
-            optimizer_kwargs=dict(alpha=0.9, eps=1e-4),
+            optimizer_class=optimizer["optimizer_class"],
+            optimizer_kwargs=optimizer["optimizer_kwargs"],
         ),
         seed=seed,
         **shared,
@@ -357,6 +369,15 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         if args.encoder_net_arch is not None:
             extractor = {**settings["policy_kwargs"].get("features_extractor_kwargs", {}), "net_arch": args.encoder_net_arch}
             settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
+        extractor = dict(settings["policy_kwargs"].get("features_extractor_kwargs", {}))
+        if args.encoder_activation is not None:
+            extractor["activation_fn"] = ACTIVATIONS[args.encoder_activation]
+        if args.input_range is not None:
+            extractor["input_range"] = tuple(args.input_range)
+        if extractor != settings["policy_kwargs"].get("features_extractor_kwargs", {}):
+            settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
+        if algo == "dqn":
+            settings["dqn_q_head"], settings["dqn_optimizer"] = args.dqn_q_head, args.dqn_optimizer
         if algo == "crar_novelty":
             # every setting of the option, the defaults included, so that the record does not depend on them
             settings["novelty"] = dataclasses.asdict(NoveltyExploration.from_kwargs({**NOVELTY, **args.novelty}))
@@ -582,6 +603,35 @@ def main() -> None:
         help="hidden layers of the encoder between its convolutions and the abstract state, for crar, crar_novelty and "
         "dqn (default: the appendix's 200 100 50 10, tanh)",
     )
+    parser.add_argument(
+        "--encoder-activation",
+        choices=sorted(ACTIVATIONS),
+        default=None,
+        help="the encoder's activation, for crar, crar_novelty and dqn (default: the paper's tanh; relu as SB3's NatureCNN)",
+    )
+    parser.add_argument(
+        "--input-range",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("LOW", "HIGH"),
+        help="the interval the encoder maps the [0, 1] images to, for crar, crar_novelty and dqn (default: the paper's "
+        "-1 1; 0 1 as SB3's NatureCNN)",
+    )
+    parser.add_argument(
+        "--dqn-q-head",
+        choices=("crar", "linear"),
+        default="crar",
+        help="dqn's Q head: CRAR's (dense 20, 50, 20, tanh, or the entry's net_arch; the default) or one linear layer "
+        "(SB3's DQN)",
+    )
+    parser.add_argument(
+        "--dqn-optimizer",
+        choices=("crar", "sb3"),
+        default="crar",
+        help="dqn's optimizer: CRAR's (RMSprop, rho 0.9, eps 1e-4, gradients clipped at 1.0; the default) or SB3's "
+        "DQN's (Adam, clipped at 10)",
+    )
     parser.add_argument("--eval-freq", type=int, default=10_000, help="environment steps between evaluations (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     parser.add_argument("--final-episodes", type=int, default=100, help="episodes of the final score")
@@ -606,11 +656,20 @@ def main() -> None:
         parser.error(f"--latent-dim: features of the abstract state, an integer >= 1, got {args.latent_dim}")
     if args.encoder_net_arch is not None and min(args.encoder_net_arch) < 1:
         parser.error(f"--encoder-net-arch: hidden layer sizes, integers >= 1, got {args.encoder_net_arch}")
+    if args.input_range is not None and not (
+        np.isfinite(args.input_range).all() and args.input_range[0] < args.input_range[1]
+    ):
+        parser.error(f"--input-range: LOW HIGH, finite numbers with LOW < HIGH, got {args.input_range}")
     others = [algo for algo in args.algo if algo in ("dqn_sb3", "ppo_zoo")]  # they build their own encoders
-    for flag in ("latent_dim", "encoder_net_arch"):
+    for flag in ("latent_dim", "encoder_net_arch", "encoder_activation", "input_range"):
         if getattr(args, flag) is not None and others:
             name = "--" + flag.replace("_", "-")
             parser.error(f"{name}: a setting of crar, crar_novelty and dqn only, not of {', '.join(others)}")
+    not_dqn = [algo for algo in args.algo if algo != "dqn"]
+    for flag in ("dqn_q_head", "dqn_optimizer"):
+        if getattr(args, flag) != "crar" and not_dqn:
+            name = "--" + flag.replace("_", "-")
+            parser.error(f"{name}: a setting of dqn only, not of {', '.join(not_dqn)}")
     if "ppo_zoo" in args.algo:
         for env_id in args.env:
             zoo_ppo_settings(env_id)  # every environment has an entry, before anything trains

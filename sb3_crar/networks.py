@@ -189,6 +189,10 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
         of ``(channels, kernel_size)`` ("same" padding, stride 1), ``(channels, kernel_size, stride)`` (no padding)
         and ``"poolK"`` entries
     :param features_dim: SB3's name for ``latent_dim`` (an alias: give either, or both with the same value)
+    :param activation_fn: the activation after each convolution and each hidden dense layer (default: the paper's
+        tanh; beyond the paper, e.g. ``nn.ReLU`` as in SB3's ``NatureCNN``)
+    :param input_range: the interval that the [0, 1] images are mapped to before the convolutions (default: the
+        paper's (-1, 1); ``(0, 1)`` leaves them as SB3's ``NatureCNN`` reads them)
     """
 
     def __init__(
@@ -199,6 +203,8 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
         net_arch: list[int] | None = None,
         convs: str | list[ConvSpec] | None = None,
         features_dim: int | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        input_range: tuple[float, float] = (-1.0, 1.0),
     ):
         shape = observation_space.shape
         if not isinstance(observation_space, spaces.Box) or shape is None or len(shape) != 3:
@@ -206,11 +212,20 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
                 f"observation_space: the CNN encoder expects image observations of shape (channels, height, width), "
                 f"got {observation_space}. Use 'MlpPolicy' for vector observations."
             )
+        if not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
+            raise ValueError(f"activation_fn: a torch.nn.Module class such as nn.Tanh or nn.ReLU, got {activation_fn!r}")
+        if not (
+            isinstance(input_range, (tuple, list))
+            and len(input_range) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in input_range)
+            and input_range[0] < input_range[1]
+        ):
+            raise ValueError(f"input_range: a pair (low, high) of finite numbers with low < high, got {input_range!r}")
         latent_dim = agreed_latent_dim(latent_dim=latent_dim, features_dim=features_dim) or DEFAULT_LATENT_DIM
         spec = encoder_trunk(convs)
         if convs in (None, "paper") and min(shape[1:]) < 6:
             raise ValueError(f"observation_space: images must be at least 6x6 for the encoder's poolings, got shape {shape}")
-        trunk = conv_stack(shape[0], spec, patch_first=True)
+        trunk = conv_stack(shape[0], spec, activation_fn=activation_fn, patch_first=True)
         try:
             trunk_shape = _conv_output_shape(trunk, shape)
         except RuntimeError as error:  # a kernel larger than the (reduced) image
@@ -223,7 +238,10 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
             head: nn.Module = nn.Sequential(
                 nn.Flatten(),
                 create_mlp(
-                    int(np.prod(trunk_shape)), DEFAULT_NET_ARCH["encoder"] if net_arch is None else net_arch, latent_dim
+                    int(np.prod(trunk_shape)),
+                    DEFAULT_NET_ARCH["encoder"] if net_arch is None else net_arch,
+                    latent_dim,
+                    activation_fn=activation_fn,
                 ),
             )
         else:
@@ -243,13 +261,15 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
         self.latent_channels = latent_channels
         self.trunk = trunk
         self.head = head
+        low, high = (float(v) for v in input_range)
+        self.input_scale, self.input_shift = high - low, low  # [0, 1] -> [low, high]
         # channels-last (NHWC) convolution weights: the convolutions then run and return NHWC, where oneDNN's
         # convolutions and PyTorch's max-pooling are several times faster on CPU than in NCHW; the dense layers
         # read the features in NCHW order (flatten copies), so the function and its parameters are unchanged
         self.to(memory_format=th.channels_last)  # type: ignore[call-overload]
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        features = self.trunk(observations * 2.0 - 1.0)
+        features = self.trunk(observations * self.input_scale + self.input_shift)
         if self.latent_channels is None:  # the dense head reads the features in NCHW order
             features = ToContiguous.apply(features)
         return self.head(features)

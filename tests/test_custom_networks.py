@@ -263,6 +263,30 @@ def test_crar_encoder_rescales_to_minus_one_one(make_crar: Callable[..., CRAR]) 
     assert min(seen) == -1.0 and max(seen) == 1.0
 
 
+def test_crar_encoder_activation_and_input_range_beyond_the_paper() -> None:
+    """``activation_fn`` replaces every tanh of the encoder (convolutions and dense layers); ``input_range=(0, 1)`` gives
+    the trunk the images as they are: the function the default encoder, with the same weights, computes on 2x - 1."""
+    space = spaces.Box(0, 255, (3, 40, 40), np.uint8)
+    relu = CRARCnnEncoder(space, latent_dim=4, convs="nature", net_arch=[16], activation_fn=nn.ReLU)
+    activations = [type(m) for m in relu.modules() if isinstance(m, (nn.Tanh, nn.ReLU))]
+    assert activations == [nn.ReLU] * 4  # three convolutions and one hidden layer
+    default = CRARCnnEncoder(space, latent_dim=4, convs="nature", net_arch=[16])
+    unit = CRARCnnEncoder(space, latent_dim=4, convs="nature", net_arch=[16], input_range=(0, 1))
+    unit.load_state_dict(default.state_dict())
+    images = th.rand(5, 3, 40, 40)
+    seen: list[th.Tensor] = []
+    hook = unit.trunk.register_forward_pre_hook(lambda _, args: seen.append(args[0]))
+    with th.no_grad():
+        th.testing.assert_close(unit(images), default((images + 1.0) / 2.0))
+    hook.remove()
+    assert th.equal(seen[0], images)
+    with pytest.raises(ValueError, match=r"activation_fn: a torch.nn.Module class such as nn.Tanh or nn.ReLU, got 'relu'"):
+        CRARCnnEncoder(space, convs="nature", activation_fn="relu")  # type: ignore[arg-type]
+    for bad in [(1, 0), (0, 0), (0, float("inf")), (0,), "01"]:
+        with pytest.raises(ValueError, match=r"input_range: a pair \(low, high\) of finite numbers with low < high"):
+            CRARCnnEncoder(space, convs="nature", input_range=bad)  # type: ignore[arg-type]
+
+
 # -- normalize_images, the optimizer, the decoder ----------------------------------------------------------------------
 class ScaledImages(gym.ObservationWrapper):
     """The catcher's images divided by 255: float32 in [0, 1], as after a user's own scaling."""

@@ -608,6 +608,12 @@ def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take():
             ["--encoder-net-arch", "64", "--algo", "ppo_zoo"],
             "--encoder-net-arch: a setting of crar, crar_novelty and dqn only",
         ),
+        (["--encoder-activation", "relu", "--algo", "dqn_sb3"], "--encoder-activation: a setting of crar, crar_novelty"),
+        (["--encoder-activation", "gelu"], "--encoder-activation: invalid choice: 'gelu'"),
+        (["--input-range", "1", "0"], "--input-range: LOW HIGH, finite numbers with LOW < HIGH, got [1.0, 0.0]"),
+        (["--input-range", "0", "1", "--algo", "ppo_zoo"], "--input-range: a setting of crar, crar_novelty and dqn only"),
+        (["--dqn-q-head", "linear", "--algo", "crar", "dqn"], "--dqn-q-head: a setting of dqn only, not of crar"),
+        (["--dqn-optimizer", "sb3", "--algo", "dqn", "dqn_sb3"], "--dqn-optimizer: a setting of dqn only, not of dqn_sb3"),
     ],
 )
 def test_minigrid_refuses_an_encoder_it_cannot_build(args, message):
@@ -620,3 +626,19 @@ def test_minigrid_refuses_an_encoder_it_cannot_build(args, message):
         timeout=120,
     )
     assert completed.returncode == 2 and message in completed.stderr
+
+
+@pytest.mark.slow
+def test_minigrid_dqn_variants_are_recorded(tmp_path, run_example):
+    """DQN on the shared encoder with SB3's DQN's choices (linear Q head, Adam clipped at 10, ReLU, images in [0, 1]):
+    the run trains and its record says which."""
+    pytest.importorskip("minigrid")
+    pytest.importorskip("yaml")
+    args = ["--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100"]
+    args += ["--buffer-size", "200", "--eval-freq", "0", "--final-episodes", "2", "--algo", "dqn"]
+    args += ["--dqn-q-head", "linear", "--dqn-optimizer", "sb3", "--encoder-activation", "relu", "--input-range", "0", "1"]
+    run_example("minigrid", "--threads", "1", *args, "--output-dir", str(tmp_path))
+    settings = json.loads((tmp_path / "runs" / "MiniGrid-Empty-5x5-v0" / "dqn_seed0.json").read_text())["settings"]
+    assert settings["dqn_q_head"] == "linear" and settings["dqn_optimizer"] == "sb3"
+    assert "'activation_fn': <class 'torch.nn.modules.activation.ReLU'>" in settings["policy_kwargs"]
+    assert "'input_range': (0.0, 1.0)" in settings["policy_kwargs"]

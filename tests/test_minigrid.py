@@ -12,6 +12,7 @@ import crar_envs
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from torch import nn
 
 from examples import minigrid as minigrid_example
@@ -124,3 +125,32 @@ def test_the_encoder_settings_reach_crar_and_dqn_alike(algo):
     encoder = policy.encoder if algo == "crar" else policy.q_net.features_extractor
     sizes = [(layer.in_features, layer.out_features) for layer in encoder.head.modules() if isinstance(layer, nn.Linear)]
     assert sizes == [(64, 32), (32, 12)]  # NatureCNN's trunk gives 64 features on 40x40 images
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [{}, {"dqn_q_head": "linear"}, {"dqn_optimizer": "sb3"}, {"activation_fn": nn.ReLU}, {"input_range": (0.0, 1.0)}],
+)
+def test_the_dqn_variants_change_one_thing_each(variant):
+    """DQN on the shared encoder with one of SB3's DQN's choices at a time: a linear Q head, Adam with gradients clipped
+    at 10, ReLU, images in [0, 1]; everything else as CRAR's."""
+    pytest.importorskip("minigrid")
+    pytest.importorskip("yaml")
+    settings = minigrid_example.zoo_settings("MiniGrid-DoorKey-5x5-v0")
+    extractor = {**settings["policy_kwargs"]["features_extractor_kwargs"]}
+    extractor |= {k: v for k, v in variant.items() if k in ("activation_fn", "input_range")}
+    settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
+    settings |= {k: v for k, v in variant.items() if k.startswith("dqn_")} | {"buffer_size": 10}
+    env = minigrid_example.make_env("MiniGrid-DoorKey-5x5-v0", settings["tile_size"], 0)
+    model = minigrid_example.make_model("dqn", settings, env, 0)
+    q_head = [layer.out_features for layer in model.policy.q_net.q_net.modules() if isinstance(layer, nn.Linear)]
+    assert q_head == ([7] if "dqn_q_head" in variant else [20, 50, 20, 7])
+    optimizer = model.policy.optimizer
+    if "dqn_optimizer" in variant:
+        assert type(optimizer) is th.optim.Adam and model.max_grad_norm == 10
+    else:
+        assert type(optimizer) is th.optim.RMSprop and optimizer.defaults["alpha"] == 0.9 and model.max_grad_norm == 1
+    encoder = model.policy.q_net.features_extractor
+    activations = {type(m) for m in encoder.modules() if isinstance(m, (nn.Tanh, nn.ReLU))}
+    assert activations == ({nn.ReLU} if "activation_fn" in variant else {nn.Tanh})
+    assert (encoder.input_scale, encoder.input_shift) == ((1.0, 0.0) if "input_range" in variant else (2.0, -1.0))
