@@ -44,6 +44,7 @@ extras).
 
 import argparse
 import dataclasses
+import json
 import time
 from importlib import resources
 from pathlib import Path
@@ -337,6 +338,44 @@ class ReturnCallback(BaseCallback):
         return True
 
 
+def agent_settings(algo: str, env_id: str, args: argparse.Namespace) -> dict[str, Any]:
+    """
+    The settings of one CRAR or DQN run (not ``ppo_zoo``): the zoo's entry for ``env_id`` with the command line's
+    changes (length, buffer, tile size, the encoder flags, the dqn flags, crar_novelty's ``--novelty``).
+
+    :param algo: ``crar``, ``crar_novelty``, ``dqn`` or ``dqn_sb3``
+    :param env_id: a MiniGrid id with an entry in ``zoo_configs/crar.yml``
+    :param args: the command-line settings (:func:`build_parser`)
+    :return: the settings, as :func:`make_model` takes them
+    """
+    settings = zoo_settings(env_id)
+    if args.timesteps is not None:
+        settings["n_timesteps"] = args.timesteps
+    for name in ("buffer_size", "learning_starts"):
+        if getattr(args, name) is not None:
+            settings[name] = getattr(args, name)
+    if args.tile_size is not None:
+        settings["tile_size"] = args.tile_size
+    if args.latent_dim is not None:
+        settings["policy_kwargs"] = {**settings["policy_kwargs"], "latent_dim": args.latent_dim}
+    if args.encoder_net_arch is not None:
+        extractor = {**settings["policy_kwargs"].get("features_extractor_kwargs", {}), "net_arch": args.encoder_net_arch}
+        settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
+    extractor = dict(settings["policy_kwargs"].get("features_extractor_kwargs", {}))
+    if args.encoder_activation is not None:
+        extractor["activation_fn"] = ACTIVATIONS[args.encoder_activation]
+    if args.input_range is not None:
+        extractor["input_range"] = tuple(args.input_range)
+    if extractor != settings["policy_kwargs"].get("features_extractor_kwargs", {}):
+        settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
+    if algo == "dqn":
+        settings["dqn_q_head"], settings["dqn_optimizer"] = args.dqn_q_head, args.dqn_optimizer
+    if algo == "crar_novelty":
+        # every setting of the option, the defaults included, so that the record does not depend on them
+        settings["novelty"] = dataclasses.asdict(NoveltyExploration.from_kwargs({**NOVELTY, **args.novelty}))
+    return settings
+
+
 def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """
     Train one agent, score it, write its result file.
@@ -356,31 +395,7 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         model, env, eval_env = make_ppo(settings, env_id, seed)
         recorded = {**settings, "observation_shape": list(env.observation_space.shape or ())}
     else:
-        settings = zoo_settings(env_id)
-        if args.timesteps is not None:
-            settings["n_timesteps"] = args.timesteps
-        for name in ("buffer_size", "learning_starts"):
-            if getattr(args, name) is not None:
-                settings[name] = getattr(args, name)
-        if args.tile_size is not None:
-            settings["tile_size"] = args.tile_size
-        if args.latent_dim is not None:
-            settings["policy_kwargs"] = {**settings["policy_kwargs"], "latent_dim": args.latent_dim}
-        if args.encoder_net_arch is not None:
-            extractor = {**settings["policy_kwargs"].get("features_extractor_kwargs", {}), "net_arch": args.encoder_net_arch}
-            settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
-        extractor = dict(settings["policy_kwargs"].get("features_extractor_kwargs", {}))
-        if args.encoder_activation is not None:
-            extractor["activation_fn"] = ACTIVATIONS[args.encoder_activation]
-        if args.input_range is not None:
-            extractor["input_range"] = tuple(args.input_range)
-        if extractor != settings["policy_kwargs"].get("features_extractor_kwargs", {}):
-            settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
-        if algo == "dqn":
-            settings["dqn_q_head"], settings["dqn_optimizer"] = args.dqn_q_head, args.dqn_optimizer
-        if algo == "crar_novelty":
-            # every setting of the option, the defaults included, so that the record does not depend on them
-            settings["novelty"] = dataclasses.asdict(NoveltyExploration.from_kwargs({**NOVELTY, **args.novelty}))
+        settings = agent_settings(algo, env_id, args)
         env = make_env(env_id, settings["tile_size"], seed)
         eval_env = make_env(env_id, settings["tile_size"], seed + EVAL_SEED_OFFSET)
         model = make_model(algo, settings, env, seed)
@@ -446,6 +461,18 @@ ALGO_LABELS = {
 }
 
 
+#: The settings that one agent's seeds in one folder must share, with the value a file without the key ran.
+AGENT_SETTINGS: dict[str, Any] = {
+    "policy_kwargs": None,
+    "tile_size": None,
+    "buffer_size": None,
+    "learning_starts": None,
+    "novelty": None,
+    "dqn_q_head": "crar",
+    "dqn_optimizer": "crar",
+}
+
+
 def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
     """
     Statistics over the seeds present in one environment's folder of run files: per algorithm, the final return's
@@ -469,6 +496,17 @@ def aggregate_runs(folder: Path, output_dir: Path, reps: int = 2000, seed: int =
     settings = {key: sorted({setting(run, key) for run in runs}) for key in ("env_id", "n_timesteps", "eval_freq")}
     if any(len(values) > 1 for values in settings.values()):
         raise SystemExit(f"{folder} mixes runs of different settings: {settings}")
+    # one agent's seeds pooled under one label must share its settings: a --latent-dim or --dqn-q-head run written
+    # beside the default ones is refused, not averaged with them (files from before the dqn_* flags ran their default)
+    for kind in sorted({run["kind"] for run in runs}):
+        of_kind = [run["settings"] for run in runs if run["kind"] == kind]
+        mixed = {
+            key: values
+            for key in AGENT_SETTINGS
+            if len(values := sorted({json.dumps(s.get(key, AGENT_SETTINGS[key]), sort_keys=True) for s in of_kind})) > 1
+        }
+        if mixed:
+            raise SystemExit(f"{folder} mixes runs of {kind} with different settings: {mixed}")
     summary: dict[str, Any] = {
         "env_id": runs[0]["env_id"],
         "timesteps": int(float(runs[0]["settings"]["n_timesteps"])),
@@ -579,7 +617,12 @@ def plot_returns(summary: dict[str, Any], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def main() -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """
+    The command line of this script.
+
+    :return: the parser (its ``--novelty`` values still ``KEY=VALUE`` strings: :func:`main` parses them)
+    """
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", nargs="+", default=[ENVS[0]], help=f"MiniGrid ids (default {ENVS[0]}; the zoo has {ENVS})")
     parser.add_argument("--algo", nargs="+", choices=ALGOS, default=["crar", "dqn"], help="agents to train")
@@ -646,6 +689,11 @@ def main() -> None:
         "--aggregate", type=Path, default=None, help="only aggregate the run files of this folder (one environment)"
     )
     add_common_arguments(parser, "results/minigrid")
+    return parser
+
+
+def main() -> None:
+    parser = build_parser()
     args = parser.parse_args()
     args.output_dir = Path(args.output_dir)
     args.novelty = parse_settings(parser, "--novelty", args.novelty)

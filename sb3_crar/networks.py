@@ -11,6 +11,7 @@ The policy (:mod:`sb3_crar.policies`) assembles them; the no-grad speed paths li
 the fast CPU layers in :mod:`sb3_crar.layers`.
 """
 
+import numbers
 from typing import Any
 
 import numpy as np
@@ -175,7 +176,7 @@ def _is_conv_spec(item: Any) -> bool:
 class CRARCnnEncoder(BaseFeaturesExtractor):
     """
     The paper's convolutional encoder e(s): images (channel-first, values in [0, 1] after SB3's preprocessing,
-    rescaled here to [-1, 1] as in the paper) to an abstract state.
+    rescaled here to ``input_range``, by default [-1, 1] as in the paper) to an abstract state.
 
     :param observation_space: image observation space ``(C, H, W)``
     :param latent_dim: number of features of a vector abstract state (ignored when ``latent_channels`` is set;
@@ -212,12 +213,17 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
                 f"observation_space: the CNN encoder expects image observations of shape (channels, height, width), "
                 f"got {observation_space}. Use 'MlpPolicy' for vector observations."
             )
+        accepted = "a torch.nn.Module class built without arguments, such as nn.Tanh or nn.ReLU"
         if not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
-            raise ValueError(f"activation_fn: a torch.nn.Module class such as nn.Tanh or nn.ReLU, got {activation_fn!r}")
+            raise ValueError(f"activation_fn: {accepted}, got {activation_fn!r}")
+        try:
+            activation_fn()
+        except TypeError as error:  # e.g. nn.Threshold, whose arguments have no defaults
+            raise ValueError(f"activation_fn: {accepted}, got {activation_fn!r} ({error})") from error
         if not (
             isinstance(input_range, (tuple, list))
             and len(input_range) == 2
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in input_range)
+            and all(isinstance(v, numbers.Real) and not isinstance(v, bool) and np.isfinite(v) for v in input_range)
             and input_range[0] < input_range[1]
         ):
             raise ValueError(f"input_range: a pair (low, high) of finite numbers with low < high, got {input_range!r}")

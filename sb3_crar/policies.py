@@ -81,7 +81,7 @@ class CRARPolicy(BasePolicy):
 
     ``latent_dim`` and ``features_dim`` given with different values are refused. Images reach every extractor as
     SB3's ``preprocess_obs`` leaves them (divided by 255 when ``normalize_images``, so in [0, 1]); the CRAR CNN
-    encoder rescales them to [-1, 1] itself.
+    encoder rescales them to its ``input_range`` itself (by default [-1, 1], as the paper).
 
     :param observation_space: Observation space
     :param action_space: Action space (Discrete)

@@ -280,11 +280,16 @@ def test_crar_encoder_activation_and_input_range_beyond_the_paper() -> None:
         th.testing.assert_close(unit(images), default((images + 1.0) / 2.0))
     hook.remove()
     assert th.equal(seen[0], images)
-    with pytest.raises(ValueError, match=r"activation_fn: a torch.nn.Module class such as nn.Tanh or nn.ReLU, got 'relu'"):
+    accepted = r"activation_fn: a torch.nn.Module class built without arguments, such as nn.Tanh or nn.ReLU, got "
+    with pytest.raises(ValueError, match=accepted + "'relu'"):
         CRARCnnEncoder(space, convs="nature", activation_fn="relu")  # type: ignore[arg-type]
-    for bad in [(1, 0), (0, 0), (0, float("inf")), (0,), "01"]:
+    with pytest.raises(ValueError, match=accepted + r"<class 'torch.nn.modules.activation.Threshold'> \("):
+        CRARCnnEncoder(space, convs="nature", activation_fn=nn.Threshold)  # its arguments have no defaults
+    for bad in [(1, 0), (0, 0), (0, float("inf")), (0,), "01", (False, True), (np.float32(0), np.nan)]:
         with pytest.raises(ValueError, match=r"input_range: a pair \(low, high\) of finite numbers with low < high"):
             CRARCnnEncoder(space, convs="nature", input_range=bad)  # type: ignore[arg-type]
+    numpy_range = CRARCnnEncoder(space, convs="nature", input_range=(np.float32(0), np.int64(1)))  # type: ignore[arg-type]  # numpy numbers too
+    assert (numpy_range.input_scale, numpy_range.input_shift) == (1.0, 0.0)
 
 
 # -- normalize_images, the optimizer, the decoder ----------------------------------------------------------------------

@@ -585,11 +585,11 @@ def test_minigrid_runs_the_zoos_ppo_as_a_yardstick(tmp_path, run_example):
     assert 0 <= result["training"]["episodes_reaching_goal"] <= result["training"]["episodes"]
 
 
-def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take():
+def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take(tmp_path):
     pytest.importorskip("minigrid")
     args = ["--env", "MiniGrid-DoorKey-5x5-v0", "--algo", "ppo_zoo", "--tile-size", "4", "--timesteps", "8"]
-    completed = subprocess.run(
-        [sys.executable, "-m", "examples.minigrid", *args],
+    completed = subprocess.run(  # a temporary --output-dir: were the refusal lost, no committed run file is overwritten
+        [sys.executable, "-m", "examples.minigrid", *args, "--output-dir", str(tmp_path)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -616,10 +616,10 @@ def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take():
         (["--dqn-optimizer", "sb3", "--algo", "dqn", "dqn_sb3"], "--dqn-optimizer: a setting of dqn only, not of dqn_sb3"),
     ],
 )
-def test_minigrid_refuses_an_encoder_it_cannot_build(args, message):
+def test_minigrid_refuses_an_encoder_it_cannot_build(tmp_path, args, message):
     pytest.importorskip("minigrid")
-    completed = subprocess.run(
-        [sys.executable, "-m", "examples.minigrid", *args, "--timesteps", "8"],
+    completed = subprocess.run(  # a temporary --output-dir: were the refusal lost, no committed run file is overwritten
+        [sys.executable, "-m", "examples.minigrid", *args, "--timesteps", "8", "--output-dir", str(tmp_path)],
         cwd=ROOT,
         capture_output=True,
         text=True,

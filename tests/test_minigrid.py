@@ -3,10 +3,12 @@ MiniGrid from pixels (needs minigrid): the wrapper, the zoo entries, and the zoo
 it (the script itself runs in ``tests/test_examples.py``).
 """
 
+import json
 import os
 import subprocess
 import sys
 from importlib import resources
+from pathlib import Path
 
 import crar_envs
 import gymnasium as gym
@@ -112,14 +114,12 @@ def test_zoo_ppo_evaluates_with_the_training_statistics_and_raw_returns():
 
 @pytest.mark.parametrize("algo", ["crar", "dqn"])
 def test_the_encoder_settings_reach_crar_and_dqn_alike(algo):
-    """``--latent-dim`` and ``--encoder-net-arch`` (``policy_kwargs`` as :mod:`examples.minigrid` sets them) build the
-    same encoder for CRAR and for DQN: the trunk's features, the given hidden layers, the abstract state."""
+    """``--latent-dim`` and ``--encoder-net-arch`` (the settings as :mod:`examples.minigrid` makes them from its command
+    line) build the same encoder for CRAR and for DQN: the trunk's features, the given hidden layers, the abstract
+    state."""
     pytest.importorskip("minigrid")
     pytest.importorskip("yaml")
-    settings = minigrid_example.zoo_settings("MiniGrid-DoorKey-5x5-v0")
-    extractor = {**settings["policy_kwargs"]["features_extractor_kwargs"], "net_arch": [32]}
-    settings["policy_kwargs"] = {**settings["policy_kwargs"], "latent_dim": 12, "features_extractor_kwargs": extractor}
-    settings["buffer_size"] = 10
+    settings = flag_settings(algo, "--latent-dim", "12", "--encoder-net-arch", "32")
     env = minigrid_example.make_env("MiniGrid-DoorKey-5x5-v0", settings["tile_size"], 0)
     policy = minigrid_example.make_model(algo, settings, env, 0).policy
     encoder = policy.encoder if algo == "crar" else policy.q_net.features_extractor
@@ -127,30 +127,57 @@ def test_the_encoder_settings_reach_crar_and_dqn_alike(algo):
     assert sizes == [(64, 32), (32, 12)]  # NatureCNN's trunk gives 64 features on 40x40 images
 
 
+def flag_settings(algo: str, *flags: str) -> dict:
+    """The settings of one DoorKey-5x5 run of ``algo`` as :mod:`examples.minigrid` makes them from ``flags``."""
+    args = minigrid_example.build_parser().parse_args(["--env", "MiniGrid-DoorKey-5x5-v0", "--buffer-size", "10", *flags])
+    return minigrid_example.agent_settings(algo, "MiniGrid-DoorKey-5x5-v0", args)
+
+
 @pytest.mark.parametrize(
-    "variant",
-    [{}, {"dqn_q_head": "linear"}, {"dqn_optimizer": "sb3"}, {"activation_fn": nn.ReLU}, {"input_range": (0.0, 1.0)}],
+    "flags, variant",
+    [
+        ((), ""),
+        (("--dqn-q-head", "linear"), "dqn_q_head"),
+        (("--dqn-optimizer", "sb3"), "dqn_optimizer"),
+        (("--encoder-activation", "relu"), "activation_fn"),
+        (("--input-range", "0", "1"), "input_range"),
+    ],
 )
-def test_the_dqn_variants_change_one_thing_each(variant):
-    """DQN on the shared encoder with one of SB3's DQN's choices at a time: a linear Q head, Adam with gradients clipped
-    at 10, ReLU, images in [0, 1]; everything else as CRAR's."""
+def test_the_dqn_variants_change_one_thing_each(flags, variant):
+    """DQN on the shared encoder with one of SB3's DQN's choices at a time, from the command line: a linear Q head, Adam
+    with gradients clipped at 10, ReLU, images in [0, 1]; everything else as CRAR's."""
     pytest.importorskip("minigrid")
     pytest.importorskip("yaml")
-    settings = minigrid_example.zoo_settings("MiniGrid-DoorKey-5x5-v0")
-    extractor = {**settings["policy_kwargs"]["features_extractor_kwargs"]}
-    extractor |= {k: v for k, v in variant.items() if k in ("activation_fn", "input_range")}
-    settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
-    settings |= {k: v for k, v in variant.items() if k.startswith("dqn_")} | {"buffer_size": 10}
+    settings = flag_settings("dqn", *flags)
     env = minigrid_example.make_env("MiniGrid-DoorKey-5x5-v0", settings["tile_size"], 0)
     model = minigrid_example.make_model("dqn", settings, env, 0)
     q_head = [layer.out_features for layer in model.policy.q_net.q_net.modules() if isinstance(layer, nn.Linear)]
-    assert q_head == ([7] if "dqn_q_head" in variant else [20, 50, 20, 7])
+    assert q_head == ([7] if variant == "dqn_q_head" else [20, 50, 20, 7])
     optimizer = model.policy.optimizer
-    if "dqn_optimizer" in variant:
+    if variant == "dqn_optimizer":
         assert type(optimizer) is th.optim.Adam and model.max_grad_norm == 10
     else:
         assert type(optimizer) is th.optim.RMSprop and optimizer.defaults["alpha"] == 0.9 and model.max_grad_norm == 1
     encoder = model.policy.q_net.features_extractor
     activations = {type(m) for m in encoder.modules() if isinstance(m, (nn.Tanh, nn.ReLU))}
-    assert activations == ({nn.ReLU} if "activation_fn" in variant else {nn.Tanh})
-    assert (encoder.input_scale, encoder.input_shift) == ((1.0, 0.0) if "input_range" in variant else (2.0, -1.0))
+    assert activations == ({nn.ReLU} if variant == "activation_fn" else {nn.Tanh})
+    assert (encoder.input_scale, encoder.input_shift) == ((1.0, 0.0) if variant == "input_range" else (2.0, -1.0))
+
+
+def test_aggregation_refuses_one_agent_whose_seeds_differ_in_settings(tmp_path):
+    source = Path(__file__).resolve().parents[1] / "results" / "minigrid" / "runs" / "MiniGrid-DoorKey-5x5-v0"
+    folder = tmp_path / "runs" / "MiniGrid-DoorKey-5x5-v0"
+    folder.mkdir(parents=True)
+    runs = {seed: json.loads((source / f"dqn_seed{seed}.json").read_text()) for seed in (0, 1)}
+    assert all("dqn_q_head" not in run["settings"] for run in runs.values())  # files from before the dqn_* flags
+    runs[1]["settings"]["dqn_q_head"] = "crar"  # a file that records the default: the same runs
+    for seed, run in runs.items():
+        (folder / f"dqn_seed{seed}.json").write_text(json.dumps(run))
+    summary = minigrid_example.aggregate_runs(folder, tmp_path / "same", reps=20)
+    assert summary["algos"]["dqn"]["seeds"] == [0, 1]
+    for key, value in (("dqn_q_head", "linear"), ("policy_kwargs", "{'latent_dim': 64}")):
+        changed = json.loads(json.dumps(runs[1]))
+        changed["settings"][key] = value
+        (folder / "dqn_seed1.json").write_text(json.dumps(changed))
+        with pytest.raises(SystemExit, match=f"mixes runs of dqn with different settings: {{'{key}'"):
+            minigrid_example.aggregate_runs(folder, tmp_path / key, reps=20)
