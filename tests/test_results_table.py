@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import re
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -615,14 +616,14 @@ README_ROWS: dict[str, Row] = {
     "Beyond the paper: MiniGrid KeyCorridorS3R1": Row(
         ours=(
             Derived(f"{KEYCORRIDOR}: algos/*/final_return/values and final_return_epsilon/values", keycorridor_all_zero),
-            goal_counts(KEYCORRIDOR, "crar_novelty", "with novelty exploration {}"),
-            goal_counts(KEYCORRIDOR, "crar", "CRAR {}"),
-            goal_counts(KEYCORRIDOR, "dqn", "DQN {}"),
-            goal_counts(KEYCORRIDOR, "ppo_zoo", "PPO {}"),
+            mean(KEYCORRIDOR, "algos/crar_novelty/training_goal_share", template="with novelty exploration {}"),
+            mean(KEYCORRIDOR, "algos/crar/training_goal_share", template="vs CRAR {}"),
+            mean(KEYCORRIDOR, "algos/dqn/training_goal_share", template="DQN {}"),
+            mean(KEYCORRIDOR, "algos/ppo_zoo/training_goal_share", template="PPO {}"),
         ),
         seeds=tuple((KEYCORRIDOR, f"algos/{algo}/seeds") for algo in KEYCORRIDOR_ALGOS),
         length=Length((Num(KEYCORRIDOR, "timesteps", "k"),), None),
-        statistic="per seed",
+        statistic="mean",
         allowed=("KeyCorridorS3R1", "ε = 0.05"),
     ),
     "Beyond the paper: Fig. 7's setting online": Row(
@@ -981,8 +982,8 @@ def doorkey_row(algo: str, file: str = DOORKEY_5X5) -> dict[int, Cell]:
 
 def per_seed_row(algo: str, file: str = KEYCORRIDOR) -> dict[int, Cell]:
     """A row of a per-seed MiniGrid table (KeyCorridorS3R1): the seeds,
-    and per seed the final return (deterministic, with epsilon), the training episodes that reached the goal and the
-    training time."""
+    and per seed the final return (deterministic, with epsilon), the training episodes that reached the goal (and
+    their share's mean with its interval) and the training time."""
     base = f"algos/{algo}"
 
     def values(path: str, fmt: str) -> Derived:
@@ -993,6 +994,7 @@ def per_seed_row(algo: str, file: str = KEYCORRIDOR) -> dict[int, Cell]:
         values("final_return/values", ".3f"),
         values("final_return_epsilon/values", ".3f"),
         goal_counts(file, algo),
+        mean(file, f"{base}/training_goal_share"),
         values("train_seconds", ".0f"),
     )
 
@@ -1092,7 +1094,7 @@ DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
         )
     ),
     "| agent | seeds | final return, per seed | with epsilon 0.05, per seed | training episodes reaching the goal, "
-    "per seed | training time (s), per seed |": tuple(
+    "per seed | their share, mean [95 % CI] | training time (s), per seed |": tuple(
         (label, per_seed_row(algo))
         for label, algo in (
             ("CRAR, novelty exploration", "crar_novelty"),
@@ -1325,38 +1327,43 @@ def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
     runs = [load(f"results/minigrid/runs/{summary['env_id']}/{run['file']}") for run in summary["runs"]]
     assert {run["meta"]["commit"].split("+")[0] for run in runs} == {"d3fb38a"} and "all from `d3fb38a`" in text
     dirty = {(run["kind"], run["seed"]) for run in runs if run["meta"]["commit"].endswith("+dirty")}
-    assert dirty == {(run["kind"], run["seed"]) for run in runs if run["kind"] != "crar_novelty"}
-    assert "the option's two runs from a clean tree, the others with `+dirty`" in text
+    assert dirty == {("crar", 0), ("dqn", 0), ("ppo_zoo", 0), ("ppo_zoo", 1), ("ppo_zoo", 2)}
+    assert "seed-0 runs of epsilon-greedy CRAR and DQN and the three of PPO with `+dirty`" in text
+    assert "the others from a clean tree" in text
     assert all(int(float(run["settings"]["n_timesteps"])) == 200_000 for run in runs) and "the same 2×10⁵" in text
     algos = summary["algos"]
-    folder = f"results/minigrid/runs/{summary['env_id']}"
-    novelty = [load(f"{folder}/crar_novelty_seed{seed}.json")["training"] for seed in algos["crar_novelty"]["seeds"]]
-    dqn = load(f"{folder}/dqn_seed0.json")["training"]
-    reached = [run["episodes_reaching_goal"] for run in novelty]
-    crar = load(f"{folder}/crar_seed0.json")["training"]["episodes_reaching_goal"]
-    assert (
-        f"about seven times as often as DQN's ({reached[0]} against {dqn['episodes_reaching_goal']}, of about 750 each; "
-        f"epsilon-greedy CRAR's: {crar})" in text
+    assert algos["crar_novelty"]["seeds"] == [0, 1, 2] and "# seeds 0, 1, 2; and --algo crar, --algo dqn" in text
+    share = {algo: algos[algo]["training_goal_share"] for algo in KEYCORRIDOR_ALGOS}
+    option = mean(KEYCORRIDOR, "algos/crar_novelty/training_goal_share").text()
+    assert f"training episodes reach the goal in a share of {option}, an interval above those of epsilon-greedy" in text
+    others = [algo for algo in KEYCORRIDOR_ALGOS if algo != "crar_novelty"]
+    assert all(share["crar_novelty"]["mean_ci"][0] > share[algo]["mean_ci"][1] for algo in others)
+    assert min(share["crar_novelty"]["values"]) > max(value for algo in others for value in share[algo]["values"])
+    assert "every seed of the option reached it more often than every seed of the three others" in text
+    assert all(share["crar_novelty"]["mean"] >= 3 * share[algo]["mean"] for algo in ("crar", "dqn"))
+    assert "several times as often as epsilon-greedy actions" in text
+    novelty = [
+        load(f"results/minigrid/runs/{summary['env_id']}/crar_novelty_seed{seed}.json")["training"] for seed in (0, 1, 2)
+    ]
+    assert all(30 <= run["episodes_reaching_goal"] <= 99 for run in novelty) and "a few dozen goal-reaching episodes" in text
+    begun = (
+        ", ".join(str(run["episodes_after_learning_starts"]) for run in novelty[:2])
+        + " and "
+        + str(novelty[2]["episodes_after_learning_starts"])
     )
-    assert round(reached[0] / dqn["episodes_reaching_goal"]) == 7 and abs(novelty[0]["episodes"] - 750) < 30 > abs(
-        dqn["episodes"] - 750
-    )
-    ppo = [int(count.split("/")[0]) for count in algos["ppo_zoo"]["training_goal"]]
-    assert "more often than any of the three PPO seeds'" in text and reached[0] > max(ppo) and len(ppo) == 3
-    assert algos["crar_novelty"]["seeds"] == [0, 1] and algos["crar"]["seeds"] == algos["dqn"]["seeds"] == [0]
-    assert f"its seed 1 reached it in {reached[1]} of {novelty[1]['episodes']}, also more often than any PPO seed" in text
-    assert reached[1] > max(ppo) and "With one seed of epsilon-greedy CRAR and of DQN this is no comparison" in text
-    begun = " and ".join(str(run["episodes_after_learning_starts"]) for run in novelty)
-    explored = " and ".join(str(run["novelty_episodes"]) for run in novelty)
+    explored = ", ".join(str(run["novelty_episodes"]) for run in novelty[:2]) + " and " + str(novelty[2]["novelty_episodes"])
     assert f"Of the option's {begun} episodes begun after `learning_starts`, {explored} explored" in text
+    minutes = [seconds / 60 for seconds in algos["crar_novelty"]["train_seconds"]]
+    assert f"took {math.floor(min(minutes))} to {math.ceil(max(minutes))} minutes on one core" in text
+    assert 2 * max(minutes) <= 130 and "runs twice as long would still fit in the two hours" in text
     crar_md = " ".join((ROOT / "docs" / "crar.md").read_text(encoding="utf-8").split())
+    highest = max(share[algo]["mean_ci"][1] for algo in others)
+    assert f"on KeyCorridorS3R1 at 200k steps, a share of {option} of the option's training episodes" in crar_md
+    assert f"against intervals that end at or below {written(highest, '.3f')} for the other three" in crar_md
     assert (
-        f"two seeds of the option and one of DQN so far: {reached[0]} and {reached[1]} goal-reaching training episodes "
-        f"against DQN's {dqn['episodes_reaching_goal']}" in crar_md
+        f"reached the goal in {novelty[0]['episodes_reaching_goal']} training episodes where the first run reached it in 84"
+        in text
     )
-    assert all(50 <= seconds / 60 <= 65 for seconds in algos["crar_novelty"]["train_seconds"])
-    assert "takes 50 to 60 minutes on one core" in text
-    assert f"reached the goal in {reached[0]} training episodes where the first run reached it in 84" in text
 
 
 def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
