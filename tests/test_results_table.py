@@ -1451,3 +1451,23 @@ def test_sb3s_dqn_on_doorkey_in_the_docs_is_its_run_files() -> None:
     goals = ", ".join(f"{run['training']['episodes_reaching_goal']}/{run['training']['episodes']}" for run in runs)
     assert f"final returns {finals} (with epsilon 0.05: {epsilon})" in text
     assert f"training episodes reaching the goal {goals}" in text
+
+
+def test_dqn_with_sb3s_optimizer_on_doorkey_in_the_docs_is_its_run_files() -> None:
+    """The second check on DoorKey-5x5: DQN on the shared encoder with SB3's DQN's optimizer alone, per seed."""
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    folder = ROOT / "results" / "minigrid_dqn_optimizer_sb3" / "runs" / "MiniGrid-DoorKey-5x5-v0"
+    runs = [json.loads(path.read_text()) for path in sorted(folder.glob("dqn_seed*.json"))]
+    assert [run["seed"] for run in runs] == list(range(len(runs))) and runs
+    assert all(run["settings"]["dqn_optimizer"] == "sb3" and run["settings"]["dqn_q_head"] == "crar" for run in runs)
+    assert {run["meta"]["commit"] for run in runs} == {"ef5d4b5"} and "from `ef5d4b5`" in text
+    seeds = {1: "seed 0", 2: "seeds 0 and 1", 3: "seeds 0, 1, 2"}[len(runs)]
+    assert f"--output-dir results/minigrid_dqn_optimizer_sb3`, {seeds} from `ef5d4b5`" in text
+    finals = ", ".join(f"{run['final']['dqn']:.3f}" for run in runs)
+    epsilon = ", ".join(f"{run['final_epsilon']['dqn']:.3f}" for run in runs)
+    goals = ", ".join(f"{run['training']['episodes_reaching_goal']}/{run['training']['episodes']}" for run in runs)
+    assert f"with SB3's optimizer: final returns {finals} (with epsilon 0.05: {epsilon})" in text
+    assert f"training episodes reaching the goal {goals}" in text
+    assert not any(run["final"]["dqn"] for run in runs)
+    assert "the optimizer alone does not make DQN on the shared encoder learn DoorKey-5x5" in text
+    assert ("On one seed so far" in text) == (len(runs) == 1)
