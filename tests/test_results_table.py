@@ -1338,6 +1338,7 @@ def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
     assert f"training episodes reach the goal in a share of {option}, an interval above those of epsilon-greedy" in text
     others = [algo for algo in KEYCORRIDOR_ALGOS if algo != "crar_novelty"]
     assert all(share["crar_novelty"]["mean_ci"][0] > share[algo]["mean_ci"][1] for algo in others)
+    assert all(len(entry["values"]) >= 3 for entry in share.values())  # "separates": of intervals over seeds
     assert min(share["crar_novelty"]["values"]) > max(value for algo in others for value in share[algo]["values"])
     assert "every seed of the option reached it more often than every seed of the three others" in text
     assert all(share["crar_novelty"]["mean"] >= 3 * share[algo]["mean"] for algo in ("crar", "dqn"))
@@ -1471,3 +1472,6 @@ def test_dqn_with_sb3s_optimizer_on_doorkey_in_the_docs_is_its_run_files() -> No
     assert not any(run["final"]["dqn"] for run in runs)
     assert "the optimizer alone does not make DQN on the shared encoder learn DoorKey-5x5" in text
     assert ("On one seed so far" in text) == (len(runs) == 1)
+    default = load(DOORKEY_5X5)["algos"]["dqn"]["training_goal"]
+    counts, rmsprop = ([int(goal.split("/")[0]) for goal in goals] for goals in (goals.split(", "), default))
+    assert min(rmsprop) <= min(counts) and max(counts) <= max(rmsprop) and "about as rarely as with CRAR's optimizer" in text
