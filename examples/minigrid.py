@@ -358,15 +358,13 @@ def agent_settings(algo: str, env_id: str, args: argparse.Namespace) -> dict[str
         settings["tile_size"] = args.tile_size
     if args.latent_dim is not None:
         settings["policy_kwargs"] = {**settings["policy_kwargs"], "latent_dim": args.latent_dim}
-    if args.encoder_net_arch is not None:
-        extractor = {**settings["policy_kwargs"].get("features_extractor_kwargs", {}), "net_arch": args.encoder_net_arch}
-        settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
-    extractor = dict(settings["policy_kwargs"].get("features_extractor_kwargs", {}))
-    if args.encoder_activation is not None:
-        extractor["activation_fn"] = ACTIVATIONS[args.encoder_activation]
-    if args.input_range is not None:
-        extractor["input_range"] = tuple(args.input_range)
-    if extractor != settings["policy_kwargs"].get("features_extractor_kwargs", {}):
+    given = {  # the encoder flags given, as CRARCnnEncoder's arguments
+        "net_arch": args.encoder_net_arch,
+        "activation_fn": None if args.encoder_activation is None else ACTIVATIONS[args.encoder_activation],
+        "input_range": None if args.input_range is None else tuple(args.input_range),
+    }
+    if changes := {key: value for key, value in given.items() if value is not None}:
+        extractor = {**settings["policy_kwargs"].get("features_extractor_kwargs", {}), **changes}
         settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
     if algo == "dqn":
         settings["dqn_q_head"], settings["dqn_optimizer"] = args.dqn_q_head, args.dqn_optimizer

@@ -11,7 +11,6 @@ The policy (:mod:`sb3_crar.policies`) assembles them; the no-grad speed paths li
 the fast CPU layers in :mod:`sb3_crar.layers`.
 """
 
-import numbers
 from typing import Any
 
 import numpy as np
@@ -23,7 +22,7 @@ from torch.nn import functional as F
 
 from sb3_crar.inference import MLP
 from sb3_crar.layers import MAX_PATCH_SIZE, PatchConv2d, ToContiguous, WindowMaxPool2d
-from sb3_crar.validation import agreed_latent_dim, is_int
+from sb3_crar.validation import agreed_latent_dim, check_interval, check_module_class, is_int
 
 #: Hidden layer sizes of the dense parts, from the paper's appendix.
 DEFAULT_NET_ARCH: dict[str, list[int]] = {
@@ -213,20 +212,8 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
                 f"observation_space: the CNN encoder expects image observations of shape (channels, height, width), "
                 f"got {observation_space}. Use 'MlpPolicy' for vector observations."
             )
-        accepted = "a torch.nn.Module class built without arguments, such as nn.Tanh or nn.ReLU"
-        if not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
-            raise ValueError(f"activation_fn: {accepted}, got {activation_fn!r}")
-        try:
-            activation_fn()
-        except TypeError as error:  # e.g. nn.Threshold, whose arguments have no defaults
-            raise ValueError(f"activation_fn: {accepted}, got {activation_fn!r} ({error})") from error
-        if not (
-            isinstance(input_range, (tuple, list))
-            and len(input_range) == 2
-            and all(isinstance(v, numbers.Real) and not isinstance(v, bool) and np.isfinite(v) for v in input_range)
-            and input_range[0] < input_range[1]
-        ):
-            raise ValueError(f"input_range: a pair (low, high) of finite numbers with low < high, got {input_range!r}")
+        check_module_class("activation_fn", activation_fn)
+        low, high = check_interval("input_range", input_range)
         latent_dim = agreed_latent_dim(latent_dim=latent_dim, features_dim=features_dim) or DEFAULT_LATENT_DIM
         spec = encoder_trunk(convs)
         if convs in (None, "paper") and min(shape[1:]) < 6:
@@ -267,7 +254,6 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
         self.latent_channels = latent_channels
         self.trunk = trunk
         self.head = head
-        low, high = (float(v) for v in input_range)
         self.input_scale, self.input_shift = high - low, low  # [0, 1] -> [low, high]
         # channels-last (NHWC) convolution weights: the convolutions then run and return NHWC, where oneDNN's
         # convolutions and PyTorch's max-pooling are several times faster on CPU than in NCHW; the dense layers

@@ -13,6 +13,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import TrainFrequencyUnit
+from torch import nn
 
 T = TypeVar("T")
 
@@ -70,6 +71,44 @@ def check_real(
         bracket = "(" if low_open else "["
         raise ValueError(f"{name}: {accepted or f'must be in {bracket}{low}, {high}]'}, got {value!r}")
     return float(value)
+
+
+def check_interval(name: str, value: Any) -> tuple[float, float]:
+    """
+    Check an interval setting: a pair ``(low, high)`` of finite real numbers with ``low < high``.
+
+    :param name: the parameter, as the error message calls it
+    :param value: the value given
+    :return: the pair as Python floats
+    :raises ValueError: for anything else (a bool, a NaN, an infinite bound, ``low >= high``, not a pair)
+    """
+    if not (
+        isinstance(value, (tuple, list))
+        and len(value) == 2
+        and all(is_real(v) and math.isfinite(v) for v in value)
+        and value[0] < value[1]
+    ):
+        raise ValueError(f"{name}: a pair (low, high) of finite numbers with low < high, got {value!r}")
+    return float(value[0]), float(value[1])
+
+
+def check_module_class(name: str, value: Any) -> type[nn.Module]:
+    """
+    Check a layer-class setting such as ``activation_fn``: a ``torch.nn.Module`` class that builds without arguments.
+
+    :param name: the parameter, as the error message calls it
+    :param value: the value given
+    :return: the class
+    :raises ValueError: for an instance, a non-module class, or a class whose arguments have no defaults
+    """
+    accepted = "a torch.nn.Module class built without arguments, such as nn.Tanh or nn.ReLU"
+    if not (isinstance(value, type) and issubclass(value, nn.Module)):
+        raise ValueError(f"{name}: {accepted}, got {value!r}")
+    try:
+        value()
+    except TypeError as error:  # e.g. nn.Threshold, whose arguments have no defaults
+        raise ValueError(f"{name}: {accepted}, got {value!r} ({error})") from error
+    return value
 
 
 def check_choice(name: str, value: T, choices: Collection[T]) -> T:
