@@ -215,6 +215,14 @@ ONLINE = "results/exploration_online/summary.json"
 #: MiniGrid KeyCorridorS3R1 (issue 30's harder task), the same four agents as DoorKey-5x5, seeds as they land.
 KEYCORRIDOR = "results/minigrid/KeyCorridorS3R1/summary.json"
 ONLINE_TIES = "results/exploration_online_random_ties/summary.json"
+#: The DoorKey-5x5 diagnosis (issue 30): DQN on the shared encoder with SB3's DQN's choices, one at a time and all
+#: together, then SB3's DQN itself; (label, algo, summary) per row of the docs table, the folder as its flags.
+DOORKEY_DIAGNOSIS = (
+    ("CRAR's choices (the table above)", "dqn", DOORKEY_5X5),
+    ("`--dqn-optimizer sb3`", "dqn", "results/minigrid_dqn_optimizer_sb3/DoorKey-5x5/summary.json"),
+    ("all of SB3's DQN's choices, 512 features", "dqn", "results/minigrid_dqn_all_sb3/DoorKey-5x5/summary.json"),
+    ("SB3's DQN itself (`--algo dqn_sb3`)", "dqn_sb3", "results/minigrid_dqn_sb3/DoorKey-5x5/summary.json"),
+)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -1093,6 +1101,10 @@ DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
             ("PPO, the zoo's entry", "ppo_zoo", DOORKEY_5X5),
         )
     ),
+    "| DQN on the shared encoder, with | seeds | final return, per seed | with epsilon 0.05, per seed "
+    "| training episodes reaching the goal, per seed | their share, mean [95 % CI] | training time (s), per seed |": tuple(
+        (label, per_seed_row(algo, file)) for label, algo, file in DOORKEY_DIAGNOSIS
+    ),
     "| agent | seeds | final return, per seed | with epsilon 0.05, per seed | training episodes reaching the goal, "
     "per seed | their share, mean [95 % CI] | training time (s), per seed |": tuple(
         (label, per_seed_row(algo))
@@ -1454,24 +1466,33 @@ def test_sb3s_dqn_on_doorkey_in_the_docs_is_its_run_files() -> None:
     assert f"training episodes reaching the goal {goals}" in text
 
 
-def test_dqn_with_sb3s_optimizer_on_doorkey_in_the_docs_is_its_run_files() -> None:
-    """The second check on DoorKey-5x5: DQN on the shared encoder with SB3's DQN's optimizer alone, per seed."""
+def diagnosis_runs(folder: str, algo: str = "dqn") -> list[dict[str, Any]]:
+    """The DoorKey-5x5 run files of one diagnosis folder, by seed."""
+    files = (ROOT / "results" / folder / "runs" / "MiniGrid-DoorKey-5x5-v0").glob(f"{algo}_seed*.json")
+    return sorted((json.loads(path.read_text()) for path in files), key=lambda run: run["seed"])
+
+
+def seeds_named(runs: list[dict[str, Any]]) -> str:
+    """ "seeds 0, 1, 2 ": how the docs name a folder's seeds."""
+    return "seeds " + ", ".join(str(run["seed"]) for run in runs) + " "
+
+
+def test_the_doorkey_diagnosis_in_the_docs_is_its_run_files() -> None:
+    """The second check on DoorKey-5x5: DQN on the shared encoder with SB3's DQN's choices; each folder's runs have
+    the flags and the commit that the docs give, and the claims hold in every seed."""
     text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
-    folder = ROOT / "results" / "minigrid_dqn_optimizer_sb3" / "runs" / "MiniGrid-DoorKey-5x5-v0"
-    runs = [json.loads(path.read_text()) for path in sorted(folder.glob("dqn_seed*.json"))]
-    assert [run["seed"] for run in runs] == list(range(len(runs))) and runs
-    assert all(run["settings"]["dqn_optimizer"] == "sb3" and run["settings"]["dqn_q_head"] == "crar" for run in runs)
-    assert {run["meta"]["commit"] for run in runs} == {"ef5d4b5"} and "from `ef5d4b5`" in text
-    seeds = {1: "seed 0", 2: "seeds 0 and 1", 3: "seeds 0, 1, 2"}[len(runs)]
-    assert f"--output-dir results/minigrid_dqn_optimizer_sb3`, {seeds} from `ef5d4b5`" in text
-    finals = ", ".join(f"{run['final']['dqn']:.3f}" for run in runs)
-    epsilon = ", ".join(f"{run['final_epsilon']['dqn']:.3f}" for run in runs)
-    goals = ", ".join(f"{run['training']['episodes_reaching_goal']}/{run['training']['episodes']}" for run in runs)
-    assert f"with SB3's optimizer: final returns {finals} (with epsilon 0.05: {epsilon})" in text
-    assert f"training episodes reaching the goal {goals}" in text
-    assert not any(run["final"]["dqn"] for run in runs)
-    assert "the optimizer alone does not make DQN on the shared encoder learn DoorKey-5x5" in text
-    assert ("On one seed so far" in text) == (len(runs) == 1)
-    default = load(DOORKEY_5X5)["algos"]["dqn"]["training_goal"]
-    counts, rmsprop = ([int(goal.split("/")[0]) for goal in goals] for goals in (goals.split(", "), default))
-    assert min(rmsprop) <= min(counts) and max(counts) <= max(rmsprop) and "about as rarely as with CRAR's optimizer" in text
+    optimizer, together = diagnosis_runs("minigrid_dqn_optimizer_sb3"), diagnosis_runs("minigrid_dqn_all_sb3")
+    assert all(run["settings"]["dqn_optimizer"] == "sb3" and run["settings"]["dqn_q_head"] == "crar" for run in optimizer)
+    assert all(run["settings"]["dqn_optimizer"] == "sb3" and run["settings"]["dqn_q_head"] == "linear" for run in together)
+    kwargs = ("'latent_dim': 512", "'net_arch': [512]", "ReLU", "'input_range': (0.0, 1.0)")
+    assert all(all(kwarg in run["settings"]["policy_kwargs"] for kwarg in kwargs) for run in together)
+    for folder, runs in (("minigrid_dqn_optimizer_sb3", optimizer), ("minigrid_dqn_all_sb3", together)):
+        assert [run["seed"] for run in runs] == list(range(len(runs))) and len(runs) >= 3
+        (commit,) = {run["meta"]["commit"] for run in runs}
+        assert "+" not in commit and f"`--output-dir results/{folder}`, {seeds_named(runs)}from `{commit}`" in text
+    # the optimizer alone: no seed learns, and its goal episodes lie within the range of CRAR's optimizer's
+    assert not any(run["final"]["dqn"] for run in optimizer)
+    assert "In each of the 3 seeds, the optimizer alone does not make DQN on the shared encoder learn DoorKey-5x5" in text
+    default = [int(goal.split("/")[0]) for goal in load(DOORKEY_5X5)["algos"]["dqn"]["training_goal"]]
+    counts = [run["training"]["episodes_reaching_goal"] for run in optimizer]
+    assert min(default) <= min(counts) and max(counts) <= max(default) and "about as rarely as with CRAR's optimizer" in text
