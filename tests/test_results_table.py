@@ -220,6 +220,7 @@ ONLINE_TIES = "results/exploration_online_random_ties/summary.json"
 DOORKEY_DIAGNOSIS = (
     ("CRAR's choices (the table above)", "dqn", DOORKEY_5X5),
     ("`--dqn-optimizer sb3`", "dqn", "results/minigrid_dqn_optimizer_sb3/DoorKey-5x5/summary.json"),
+    ("`--dqn-q-head linear`, one seed", "dqn", "results/minigrid_dqn_q_head_linear/DoorKey-5x5/summary.json"),
     ("all of SB3's DQN's choices, 512 features", "dqn", "results/minigrid_dqn_all_sb3/DoorKey-5x5/summary.json"),
     ("SB3's DQN itself (`--algo dqn_sb3`)", "dqn_sb3", "results/minigrid_dqn_sb3/DoorKey-5x5/summary.json"),
 )
@@ -1473,8 +1474,8 @@ def diagnosis_runs(folder: str, algo: str = "dqn") -> list[dict[str, Any]]:
 
 
 def seeds_named(runs: list[dict[str, Any]]) -> str:
-    """ "seeds 0, 1, 2 ": how the docs name a folder's seeds."""
-    return "seeds " + ", ".join(str(run["seed"]) for run in runs) + " "
+    """ "seed 0 ", "seeds 0, 1, 2 ": how the docs name a folder's seeds."""
+    return ("seed " if len(runs) == 1 else "seeds ") + ", ".join(str(run["seed"]) for run in runs) + " "
 
 
 def test_the_doorkey_diagnosis_in_the_docs_is_its_run_files() -> None:
@@ -1482,12 +1483,16 @@ def test_the_doorkey_diagnosis_in_the_docs_is_its_run_files() -> None:
     the flags and the commit that the docs give, and the claims hold in every seed."""
     text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
     optimizer, together = diagnosis_runs("minigrid_dqn_optimizer_sb3"), diagnosis_runs("minigrid_dqn_all_sb3")
+    linear = diagnosis_runs("minigrid_dqn_q_head_linear")
     assert all(run["settings"]["dqn_optimizer"] == "sb3" and run["settings"]["dqn_q_head"] == "crar" for run in optimizer)
+    assert all(run["settings"]["dqn_optimizer"] == "crar" and run["settings"]["dqn_q_head"] == "linear" for run in linear)
+    assert all("features_extractor_kwargs': {'convs': 'nature'}" in run["settings"]["policy_kwargs"] for run in linear)
     assert all(run["settings"]["dqn_optimizer"] == "sb3" and run["settings"]["dqn_q_head"] == "linear" for run in together)
     kwargs = ("'latent_dim': 512", "'net_arch': [512]", "ReLU", "'input_range': (0.0, 1.0)")
     assert all(all(kwarg in run["settings"]["policy_kwargs"] for kwarg in kwargs) for run in together)
-    for folder, runs in (("minigrid_dqn_optimizer_sb3", optimizer), ("minigrid_dqn_all_sb3", together)):
-        assert [run["seed"] for run in runs] == list(range(len(runs))) and len(runs) >= 3
+    folders = {"minigrid_dqn_optimizer_sb3": optimizer, "minigrid_dqn_q_head_linear": linear, "minigrid_dqn_all_sb3": together}
+    for folder, runs in folders.items():
+        assert [run["seed"] for run in runs] == list(range(len(runs))) and runs
         (commit,) = {run["meta"]["commit"] for run in runs}
         assert "+" not in commit and f"`--output-dir results/{folder}`, {seeds_named(runs)}from `{commit}`" in text
     # the optimizer alone: no seed learns, and its goal episodes lie within the range of CRAR's optimizer's
