@@ -1454,17 +1454,42 @@ def test_the_empty_8x8_goal_counts_in_the_docs_are_the_run_files() -> None:
 
 
 def test_sb3s_dqn_on_doorkey_in_the_docs_is_its_run_files() -> None:
-    """The check of value learning on DoorKey-5x5: SB3's own DQN (512 features), per seed."""
+    """The check of value learning on DoorKey-5x5: SB3's own DQN (512 features), its first three seeds in the text
+    (the table has them all), and the commits of every seed."""
     text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
-    folder = ROOT / "results" / "minigrid_dqn_sb3" / "runs" / "MiniGrid-DoorKey-5x5-v0"
-    runs = [json.loads(path.read_text()) for path in sorted(folder.glob("dqn_sb3_seed*.json"))]
-    assert [run["seed"] for run in runs] == list(range(len(runs))) and len(runs) >= 2
-    assert {run["meta"]["commit"].split("+")[0] for run in runs} == {"8a92cb4"} and "from `8a92cb4`" in text
-    finals = ", ".join(f"{run['final']['dqn_sb3']:.3f}" for run in runs)
-    epsilon = ", ".join(f"{run['final_epsilon']['dqn_sb3']:.3f}" for run in runs)
-    goals = ", ".join(f"{run['training']['episodes_reaching_goal']}/{run['training']['episodes']}" for run in runs)
+    runs = diagnosis_runs("minigrid_dqn_sb3", "dqn_sb3")
+    assert [run["seed"] for run in runs] == list(range(len(runs))) and len(runs) >= 3
+    first, later = runs[:3], runs[3:]
+    assert {run["meta"]["commit"] for run in first} == {"8a92cb4"} and "seeds 0, 1, 2 from `8a92cb4`" in text
+    if later:
+        (commit,) = {run["meta"]["commit"] for run in later}
+        assert f"Seeds 3 to {later[-1]['seed']} of SB3's DQN itself, from `{commit}`" in text
+    finals = ", ".join(f"{run['final']['dqn_sb3']:.3f}" for run in first)
+    epsilon = ", ".join(f"{run['final_epsilon']['dqn_sb3']:.3f}" for run in first)
+    goals = ", ".join(f"{run['training']['episodes_reaching_goal']}/{run['training']['episodes']}" for run in first)
     assert f"final returns {finals} (with epsilon 0.05: {epsilon})" in text
     assert f"training episodes reaching the goal {goals}" in text
+
+
+def but_the_times(record: dict[str, Any]) -> dict[str, Any]:
+    """A MiniGrid run record without what two runs of the same code and seed may differ in: its ``meta`` (commit,
+    machine, start, wall time), its ``speed`` and the clock times of its evaluations."""
+    kept = {key: value for key, value in record.items() if key not in ("meta", "speed")}
+    kept["history"] = [{key: value for key, value in entry.items() if key != "seconds"} for entry in record["history"]]
+    return kept
+
+
+def test_sb3s_dqn_run_again_from_a_later_commit_repeats_its_record() -> None:
+    """Seeds of SB3's DQN from two commits form one set: seed 0 run again from the later one repeats the earlier run."""
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    path = "runs/MiniGrid-DoorKey-5x5-v0/dqn_sb3_seed0.json"
+    first, again = (load(f"results/{folder}/{path}") for folder in ("minigrid_dqn_sb3", "minigrid_dqn_sb3_recheck"))
+    assert first["meta"]["commit"] != again["meta"]["commit"]
+    assert but_the_times(again) == but_the_times(first)
+    assert (
+        f"seed 0 run again from `{again['meta']['commit']}` (`--output-dir results/minigrid_dqn_sb3_recheck`) repeats "
+        f"its `{first['meta']['commit']}` record in every field but the times" in text
+    )
 
 
 def diagnosis_runs(folder: str, algo: str = "dqn") -> list[dict[str, Any]]:
