@@ -1102,7 +1102,7 @@ DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
             ("PPO, the zoo's entry", "ppo_zoo", DOORKEY_5X5),
         )
     ),
-    "| DQN on the shared encoder, with | seeds | final return, per seed | with epsilon 0.05, per seed "
+    "| DQN on DoorKey-5x5, with | seeds | final return, per seed | with epsilon 0.05, per seed "
     "| training episodes reaching the goal, per seed | their share, mean [95 % CI] | training time (s), per seed |": tuple(
         (label, per_seed_row(algo, file)) for label, algo, file in DOORKEY_DIAGNOSIS
     ),
@@ -1526,3 +1526,49 @@ def test_the_doorkey_diagnosis_in_the_docs_is_its_run_files() -> None:
     default = [int(goal.split("/")[0]) for goal in load(DOORKEY_5X5)["algos"]["dqn"]["training_goal"]]
     counts = [run["training"]["episodes_reaching_goal"] for run in optimizer]
     assert min(default) <= min(counts) and max(counts) <= max(default) and "about as rarely as with CRAR's optimizer" in text
+
+
+def test_the_doorkey_diagnosis_conclusion_is_its_summaries() -> None:
+    """DQN on the shared encoder with all of SB3's DQN's choices against SB3's DQN itself: the seeds whose greedy
+    policy reaches the goal, the final returns' intervals and what the text concludes from them."""
+    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    together = load("results/minigrid_dqn_all_sb3/DoorKey-5x5/summary.json")["algos"]["dqn"]
+    sb3 = load("results/minigrid_dqn_sb3/DoorKey-5x5/summary.json")["algos"]["dqn_sb3"]
+
+    def learned(algo: dict[str, Any]) -> list[int]:
+        return [seed for seed, value in zip(algo["seeds"], algo["final_return"]["values"], strict=True) if value > 0]
+
+    def final(algo: dict[str, Any]) -> str:
+        low, high = algo["final_return"]["mean_ci"]
+        return f"{algo['final_return']['mean']:.3f} [{low:.3f}, {high:.3f}]"
+
+    assert (
+        f"its greedy policy reaches the goal after 100k steps in {len(learned(together))} of {len(together['seeds'])} "
+        f"seeds, that of SB3's DQN itself in {len(learned(sb3))} of {len(sb3['seeds'])}: final returns "
+        f"{final(together)} against {final(sb3)}" in text
+    )
+    overlap = together["final_return"]["mean_ci"][1] >= sb3["final_return"]["mean_ci"][0]
+    assert overlap and "the intervals overlap, so these runs do not show that the two encoders differ" in text
+    both = sorted(set(learned(together)) & set(learned(sb3)))
+    assert both and f"Both learn it in seed{'s' if len(both) > 1 else ''} {', '.join(map(str, both))}" in text
+    goals = [int(goal.split("/")[0]) for goal in sb3["training_goal"]]
+    solved = [goal for goal, value in zip(goals, sb3["final_return"]["values"], strict=True) if value > 0]
+    failed = [goal for goal, value in zip(goals, sb3["final_return"]["values"], strict=True) if not value]
+    assert max(failed) < min(solved)
+    assert (
+        f"In the {len(failed)} seeds where SB3's DQN does not learn it, its training episodes reached the goal at most "
+        f"{max(failed)} times; in the {len(solved)} where it does, {min(solved)} times or more" in text
+    )
+    default = load(DOORKEY_5X5)["algos"]
+    assert all(
+        len(default[algo]["seeds"]) == 3 and not any(default[algo]["final_return"]["values"]) for algo in ("crar", "dqn")
+    )
+    assert (
+        "With its 8 features and CRAR's choices the shared encoder learned it in none of 3 seeds, under DQN as under CRAR"
+        in text
+    )
+    guide = " ".join((ROOT / "docs" / "crar.md").read_text(encoding="utf-8").split())
+    assert (
+        f"even by SB3's own DQN: in {len(learned(sb3))} of {len(sb3['seeds'])}, and by DQN on CRAR's encoder with SB3's "
+        f"choices (ReLU, [0, 1] inputs, 512 features) in {len(learned(together))} of {len(together['seeds'])}" in guide
+    )
