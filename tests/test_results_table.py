@@ -50,6 +50,17 @@ def load(file: str) -> Any:
     return json.loads((ROOT / file).read_text(encoding="utf-8"))
 
 
+@functools.cache
+def docs_text(name: str) -> str:
+    """``docs/<name>`` with its whitespace runs made single spaces, as a sentence is searched for in it."""
+    return " ".join((ROOT / "docs" / name).read_text(encoding="utf-8").split())
+
+
+def goals_reached(entry: dict[str, Any]) -> list[int]:
+    """An agent's goal-reaching training episodes per seed, from a MiniGrid summary's ``training_goal`` ("n/episodes")."""
+    return [int(goal.split("/")[0]) for goal in entry["training_goal"]]
+
+
 def lookup(file: str, path: str) -> Any:
     """
     The value at ``path`` in ``file``'s JSON: "a/b/0/c" walks keys, and list indices as integers; in a list, a step
@@ -1205,7 +1216,7 @@ def test_the_catchers_15k_losses_in_the_docs_are_those_of_their_run() -> None:
     """docs/results.md's "first 10 logged intervals -> the last 10" of each loss: results/stop_gradient/catcher_15k.json."""
     import numpy as np
 
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     losses = load(DEFAULT_CATCHER)["losses"]
     symbols = {
         "loss": "total",
@@ -1226,7 +1237,7 @@ def test_the_catchers_15k_losses_in_the_docs_are_those_of_their_run() -> None:
 
 def test_the_novelty_options_cost_in_the_docs_is_the_benchmarks() -> None:
     """docs/results.md's cost of ``exploration="novelty"``: benchmarks/results/exploration/bench.json."""
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     section = load("benchmarks/results/exploration/bench.json")["exploration"]
     small, large = sorted(int(size) for size in section["novelty_over_epsilon"])
     ratio = section["novelty_over_epsilon"]
@@ -1236,7 +1247,7 @@ def test_the_novelty_options_cost_in_the_docs_is_the_benchmarks() -> None:
 
 
 def test_the_doorkey_pilot_in_the_docs_is_its_run_file() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     run = load("results/minigrid_novelty_pilot/runs/MiniGrid-DoorKey-5x5-v0/crar_novelty_seed0.json")
     assert run["meta"]["commit"] == "d7ab277" and "at `d7ab277`" in text
     final, noisy = run["final"]["crar_novelty"], run["final_epsilon"]["crar_novelty"]
@@ -1250,7 +1261,7 @@ def test_the_doorkey_pilot_in_the_docs_is_its_run_file() -> None:
 
 
 def test_the_doorkey_baselines_in_the_docs_are_their_run_files() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     folder = "results/minigrid/runs/MiniGrid-DoorKey-5x5-v0"
     runs = {algo: [load(f"{folder}/{algo}_seed{seed}.json") for seed in (0, 1, 2)] for algo in ("crar", "dqn", "ppo_zoo")}
     assert {run["meta"]["commit"] for algo_runs in runs.values() for run in algo_runs} == {"2dbd4e9"}
@@ -1270,7 +1281,7 @@ def test_the_doorkey_baselines_in_the_docs_are_their_run_files() -> None:
 
 
 def test_the_doorkey_novelty_runs_in_the_docs_are_their_run_files() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     folder = "results/minigrid/runs/MiniGrid-DoorKey-5x5-v0"
     runs = [load(f"{folder}/crar_novelty_seed{seed}.json") for seed in (0, 1, 2)]
     assert [run["meta"]["commit"] for run in runs] == ["afdbf54", "afdbf54", "2dbd4e9"]
@@ -1302,7 +1313,7 @@ def test_the_doorkey_novelty_runs_in_the_docs_are_their_run_files() -> None:
 
 
 def test_the_doorkey_random_ties_runs_in_the_docs_are_their_run_files() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     runs = [
         load(f"results/minigrid_random_ties/runs/MiniGrid-DoorKey-5x5-v0/crar_novelty_seed{seed}.json") for seed in (0, 1, 2)
     ]
@@ -1321,7 +1332,7 @@ def test_the_doorkey_random_ties_runs_in_the_docs_are_their_run_files() -> None:
 
 
 def test_the_online_runs_with_revisits_as_one_state_repeat_the_random_ties_runs() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     for seed in (0, 1, 2):
         ties = load(f"results/exploration_online_random_ties/runs/online_seed{seed}.json")
         revisits = load(f"results/exploration_online_revisits/runs/online_seed{seed}.json")
@@ -1335,7 +1346,7 @@ def test_the_online_runs_with_revisits_as_one_state_repeat_the_random_ties_runs(
 
 
 def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     summary = load(KEYCORRIDOR)
     runs = [load(f"results/minigrid/runs/{summary['env_id']}/{run['file']}") for run in summary["runs"]]
     assert {run["meta"]["commit"].split("+")[0] for run in runs} == {"d3fb38a"} and "all from `d3fb38a`" in text
@@ -1370,7 +1381,7 @@ def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
     minutes = [seconds / 60 for seconds in algos["crar_novelty"]["train_seconds"]]
     assert f"took {math.floor(min(minutes))} to {math.ceil(max(minutes))} minutes on one core" in text
     assert 2 * max(minutes) <= 130 and "runs twice as long would still fit in the two hours" in text
-    crar_md = " ".join((ROOT / "docs" / "crar.md").read_text(encoding="utf-8").split())
+    crar_md = docs_text("crar.md")
     highest = max(share[algo]["mean_ci"][1] for algo in others)
     assert f"on KeyCorridorS3R1 at 200k steps, a share of {option} of the option's training episodes" in crar_md
     assert f"against intervals that end at or below {written(highest, '.3f')} for the other three" in crar_md
@@ -1381,7 +1392,7 @@ def test_the_keycorridor_runs_in_the_docs_are_their_run_files() -> None:
 
 
 def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     run = load("results/transfer_quick/runs/transfer_seed0.json")
     fit, summary = run["fit"], run["summary"]
     assert f"held-out MSE {fit['val_mse_before']:.3f} → {fit['val_mse_after']:.4f}" in text
@@ -1394,7 +1405,7 @@ def test_the_quick_transfer_in_the_docs_is_its_run_file() -> None:
 
 
 def test_the_online_exploration_run_in_the_docs_is_its_run_file() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     run = load("results/exploration_online/runs/online_seed0.json")
     arms = run["arms"]
     assert run["gradient_steps"] == 5000 and run["max_steps"] == 20000 and arms["novelty"]["cells"] == 31
@@ -1412,7 +1423,7 @@ def test_the_online_exploration_run_in_the_docs_is_its_run_file() -> None:
 
 
 def test_the_online_exploration_comparisons_in_the_docs_are_the_summary() -> None:
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     summary = load(ONLINE)
     cap, arms = summary["max_steps"], summary["arms"]
     capped = {arm: [cap if value is None else value for value in entry["steps_to_all_cells"]] for arm, entry in arms.items()}
@@ -1442,7 +1453,7 @@ def test_the_online_exploration_comparisons_in_the_docs_are_the_summary() -> Non
 
 def test_the_empty_8x8_goal_counts_in_the_docs_are_the_run_files() -> None:
     """Empty-8x8's seed 1: goal-reaching training episodes, yet a greedy policy that scores 0 (it loops)."""
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     crar, dqn = (load(f"results/minigrid/runs/MiniGrid-Empty-8x8-v0/{algo}_seed1.json") for algo in ("crar", "dqn"))
     reached = crar["training"]["episodes_reaching_goal"]
     assert crar["final"]["crar"] == 0 and dqn["final"]["dqn"] == 0
@@ -1456,7 +1467,7 @@ def test_the_empty_8x8_goal_counts_in_the_docs_are_the_run_files() -> None:
 def test_sb3s_dqn_on_doorkey_in_the_docs_is_its_run_files() -> None:
     """The check of value learning on DoorKey-5x5: SB3's own DQN (512 features), its first three seeds in the text
     (the table has them all), and the commits of every seed."""
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     runs = diagnosis_runs("minigrid_dqn_sb3", "dqn_sb3")
     assert [run["seed"] for run in runs] == list(range(len(runs))) and len(runs) >= 3
     first, later = runs[:3], runs[3:]
@@ -1481,7 +1492,7 @@ def but_the_times(record: dict[str, Any]) -> dict[str, Any]:
 
 def test_sb3s_dqn_run_again_from_a_later_commit_repeats_its_record() -> None:
     """Seeds of SB3's DQN from two commits form one set: seed 0 run again from the later one repeats the earlier run."""
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     path = "runs/MiniGrid-DoorKey-5x5-v0/dqn_sb3_seed0.json"
     first, again = (load(f"results/{folder}/{path}") for folder in ("minigrid_dqn_sb3", "minigrid_dqn_sb3_recheck"))
     assert first["meta"]["commit"] != again["meta"]["commit"]
@@ -1506,7 +1517,7 @@ def seeds_named(runs: list[dict[str, Any]]) -> str:
 def test_the_doorkey_diagnosis_in_the_docs_is_its_run_files() -> None:
     """The second check on DoorKey-5x5: DQN on the shared encoder with SB3's DQN's choices; each folder's runs have
     the flags and the commit that the docs give, and the claims hold in every seed."""
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     optimizer, together = diagnosis_runs("minigrid_dqn_optimizer_sb3"), diagnosis_runs("minigrid_dqn_all_sb3")
     linear = diagnosis_runs("minigrid_dqn_q_head_linear")
     assert all(run["settings"]["dqn_optimizer"] == "sb3" and run["settings"]["dqn_q_head"] == "crar" for run in optimizer)
@@ -1523,7 +1534,7 @@ def test_the_doorkey_diagnosis_in_the_docs_is_its_run_files() -> None:
     # the optimizer alone: no seed learns, and its goal episodes lie within the range of CRAR's optimizer's
     assert not any(run["final"]["dqn"] for run in optimizer)
     assert "In each of the 3 seeds, the optimizer alone does not make DQN on the shared encoder learn DoorKey-5x5" in text
-    default = [int(goal.split("/")[0]) for goal in load(DOORKEY_5X5)["algos"]["dqn"]["training_goal"]]
+    default = goals_reached(load(DOORKEY_5X5)["algos"]["dqn"])
     counts = [run["training"]["episodes_reaching_goal"] for run in optimizer]
     assert min(default) <= min(counts) and max(counts) <= max(default) and "about as rarely as with CRAR's optimizer" in text
 
@@ -1531,7 +1542,7 @@ def test_the_doorkey_diagnosis_in_the_docs_is_its_run_files() -> None:
 def test_the_doorkey_diagnosis_conclusion_is_its_summaries() -> None:
     """DQN on the shared encoder with all of SB3's DQN's choices against SB3's DQN itself: the seeds whose greedy
     policy reaches the goal, the final returns' intervals and what the text concludes from them."""
-    text = " ".join((ROOT / "docs" / "results.md").read_text(encoding="utf-8").split())
+    text = docs_text("results.md")
     together = load("results/minigrid_dqn_all_sb3/DoorKey-5x5/summary.json")["algos"]["dqn"]
     sb3 = load("results/minigrid_dqn_sb3/DoorKey-5x5/summary.json")["algos"]["dqn_sb3"]
 
@@ -1551,7 +1562,7 @@ def test_the_doorkey_diagnosis_conclusion_is_its_summaries() -> None:
     assert overlap and "the intervals overlap, so these runs do not show that the two encoders differ" in text
     both = sorted(set(learned(together)) & set(learned(sb3)))
     assert both and f"Both learn it in seed{'s' if len(both) > 1 else ''} {', '.join(map(str, both))}" in text
-    goals = [int(goal.split("/")[0]) for goal in sb3["training_goal"]]
+    goals = goals_reached(sb3)
     solved = [goal for goal, value in zip(goals, sb3["final_return"]["values"], strict=True) if value > 0]
     failed = [goal for goal, value in zip(goals, sb3["final_return"]["values"], strict=True) if not value]
     assert max(failed) < min(solved)
@@ -1567,7 +1578,7 @@ def test_the_doorkey_diagnosis_conclusion_is_its_summaries() -> None:
         "With its 8 features and CRAR's choices the shared encoder learned it in none of 3 seeds, under DQN as under CRAR"
         in text
     )
-    guide = " ".join((ROOT / "docs" / "crar.md").read_text(encoding="utf-8").split())
+    guide = docs_text("crar.md")
     assert (
         f"even by SB3's own DQN: in {len(learned(sb3))} of {len(sb3['seeds'])}, and by DQN on CRAR's encoder with SB3's "
         f"choices (ReLU, [0, 1] inputs, 512 features) in {len(learned(together))} of {len(together['seeds'])}" in guide
