@@ -39,9 +39,43 @@ class TransitionModel(Protocol):
     def next_state(self, x: th.Tensor, actions: th.Tensor) -> th.Tensor: ...
 
 
+#: From this many features on, :func:`novelty` and :func:`apply_observed` first rank or select by
+#: :func:`squared_distances`; below it the exact pairwise differences alone are about as fast
+#: (``benchmarks/results/distances.md``). Both ways give the same results.
+FAST_DISTANCE_FEATURES = 32
+#: Known states per point that :func:`novelty` measures exactly, the nearest by the fast ranking.
+NOVELTY_CANDIDATES = 8
+
+
+def squared_distances(points: th.Tensor, reference: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Squared L2 distances of every pair by one matrix product, ``||p||^2 + ||r||^2 - 2 p . r``, in float64 (float32 on
+    a device without float64), and a bound on their rounding error per point.
+
+    A matrix product is fast at any width, unlike the exact pairwise differences, but rounds: the callers use it
+    only to rank or to select candidates, which they then measure exactly (``benchmarks/results/distances.md``).
+
+    :param points: vectors ``(N, F)``
+    :param reference: vectors ``(M, F)``
+    :return: the squared distances ``(N, M)`` and, for each point, a bound on their absolute error ``(N, 1)``
+    """
+    dtype = th.float32 if points.device.type == "mps" else th.float64
+    a, b = points.to(dtype), reference.to(dtype)
+    a2, b2 = (a * a).sum(dim=1, keepdim=True), (b * b).sum(dim=1)
+    squared = th.addmm(a2 + b2, a, b.T, alpha=-2.0)
+    # the dot product of F terms and the two sums each round by at most about F * eps of the squared norms
+    error = 8 * (points.shape[1] + 2) * th.finfo(dtype).eps * (a2 + b2.max())
+    return squared, error
+
+
 def novelty(x_pred: th.Tensor, known: th.Tensor) -> th.Tensor:
     """
     The L2 distance of each abstract state to its nearest known abstract state.
+
+    Distances are exact (no matrix-product shortcut), so that a state equal to a known one gets exactly 0. From
+    :data:`FAST_DISTANCE_FEATURES` features on, the known states are first ranked by :func:`squared_distances` and only
+    the :data:`NOVELTY_CANDIDATES` nearest of each point are measured: the result is still the exact minimum unless
+    that many known states lie within the ranking's rounding error (about 1e-13 of the squared norms) of the nearest.
 
     :param x_pred: abstract states, shape ``(N, *latent_shape)`` (flattened to vectors)
     :param known: known abstract states, shape ``(K, *latent_shape)``, ``K >= 1``
@@ -53,8 +87,13 @@ def novelty(x_pred: th.Tensor, known: th.Tensor) -> th.Tensor:
     reference = known.flatten(1).to(device=points.device, dtype=points.dtype)
     if points.shape[1] != reference.shape[1]:
         raise ValueError(f"known: abstract states of {reference.shape[1]} features, x_pred has {points.shape[1]}")
-    # Exact differences (no matrix-product shortcut), so that a state equal to a known one gets exactly 0.
-    distances = th.cdist(points, reference, compute_mode="donot_use_mm_for_euclid_dist")
+    if points.shape[1] >= FAST_DISTANCE_FEATURES and reference.shape[0] > NOVELTY_CANDIDATES:
+        squared, _ = squared_distances(points, reference)
+        nearest = squared.topk(NOVELTY_CANDIDATES, dim=1, largest=False).indices  # (N, candidates)
+        candidates = reference[nearest]
+        distances = th.cdist(points[:, None], candidates, compute_mode="donot_use_mm_for_euclid_dist").squeeze(1)
+    else:
+        distances = th.cdist(points, reference, compute_mode="donot_use_mm_for_euclid_dist")
     return distances.min(dim=1).values
 
 
@@ -84,9 +123,18 @@ def apply_observed(
     """
     if observed is None or observed.states.shape[0] == 0:
         return predicted
-    states = observed.states.flatten(1).to(parents)
-    # the largest feature difference of every pair, (N, M), without the (N, M, features) differences in memory
-    close = th.cdist(parents.flatten(1), states, p=float("inf")) <= atol
+    points, states = parents.flatten(1), observed.states.flatten(1).to(parents)
+    if points.shape[1] >= FAST_DISTANCE_FEATURES:
+        # A match (every feature within atol) is within atol * sqrt(features) in L2: the pairs that the fast squared
+        # distances put within that (and their rounding error) are the candidates, checked exactly feature by feature.
+        squared, error = squared_distances(points, states)
+        rows, columns = (squared <= points.shape[1] * atol**2 + error).nonzero(as_tuple=True)
+        exact = (points[rows] - states[columns]).abs().amax(dim=1) <= atol
+        close = th.zeros(squared.shape, dtype=th.bool, device=parents.device)
+        close[rows[exact], columns[exact]] = True
+    else:
+        # the largest feature difference of every pair, (N, M), without the (N, M, features) differences in memory
+        close = th.cdist(points, states, p=float("inf")) <= atol
     match = close & (actions[:, None] == observed.actions.to(actions.device)[None])
     # The last match: argmax of the index among the matches.
     index = th.arange(1, states.shape[0] + 1, device=parents.device) * match

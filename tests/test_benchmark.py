@@ -239,3 +239,34 @@ def test_device_cuda_is_refused_without_cuda(
         bench.main(["--quick", "--device", "cuda", "--output-dir", str(tmp_path)])
     assert "--device cuda: no CUDA device" in capsys.readouterr().err
     assert not (tmp_path / "bench.json").exists()
+
+
+@pytest.mark.slow
+def test_distance_benchmark_writes_its_table_and_both_ways_agree(tmp_path):
+    completed = subprocess.run(
+        [sys.executable, "-m", "benchmarks.distances", "--rounds", "1", "--searches", "1", "--output-dir", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    result = json.loads((tmp_path / "distances.json").read_text())
+    assert [row["features"] for row in result["rows"]] == [8, 16, 32, 64, 128, 512]
+    assert all(row["same_actions"] and row["same_novelties"] for row in result["rows"])
+    assert all(_positive(row["ms_per_search"][way]) for row in result["rows"] for way in ("exact", "fast"))
+    rows = [
+        line for line in (tmp_path / "distances.md").read_text().splitlines() if line.startswith("| ") and line[2].isdigit()
+    ]
+    assert len(rows) == 6 and all(row.endswith(("| exact |", "| fast |")) for row in rows)
+
+
+def test_committed_distance_benchmark_agrees_with_the_code():
+    # the committed run: both ways gave the same results at every width, the search takes the fast ranking where it
+    # is faster at 64 features and more, and the threshold it records is the code's
+    from sb3_crar.exploration import FAST_DISTANCE_FEATURES
+
+    result = json.loads((ROOT / "benchmarks" / "results" / "distances.json").read_text())
+    assert result["fast_distance_features"] == FAST_DISTANCE_FEATURES
+    assert all(row["same_actions"] and row["same_novelties"] for row in result["rows"])
+    assert all(row["exact_over_fast"] > 1 for row in result["rows"] if row["features"] >= 64)

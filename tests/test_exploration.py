@@ -4,12 +4,21 @@ Novelty-seeking planning: novelty values, the exhaustive batched search and vali
 """
 
 import itertools
+from unittest import mock
 
 import pytest
 import torch as th
 
-from sb3_crar import CRAR
-from sb3_crar.exploration import EpisodeMemory, ObservedTransitions, apply_observed, novelty, novelty_plan
+from sb3_crar import CRAR, exploration
+from sb3_crar.exploration import (
+    FAST_DISTANCE_FEATURES,
+    EpisodeMemory,
+    ObservedTransitions,
+    apply_observed,
+    novelty,
+    novelty_plan,
+    squared_distances,
+)
 
 
 class ShiftModel:
@@ -42,6 +51,49 @@ def test_novelty_errors():
         novelty(th.zeros(2, 2), th.zeros(0, 2))
     with pytest.raises(ValueError, match="known"):
         novelty(th.zeros(2, 2), th.zeros(3, 5))
+
+
+def wide_states(features: int, seed: int = 0) -> tuple[th.Tensor, th.Tensor]:
+    """Known states with exact copies and copies a few last bits off (as two encodings of one observation), and
+    points among which some equal known states, some are a few last bits off and the others are new."""
+    gen = th.Generator().manual_seed(seed)
+    base = th.randn(300, features, generator=gen)
+    known = th.cat([base, base[:50], base[:20] * (1 + 1e-7 * th.randn(20, features, generator=gen))])
+    points = th.cat([known[th.randint(0, 370, (40,), generator=gen)], th.randn(40, features, generator=gen), base[:10] + 1e-6])
+    return points, known
+
+
+@pytest.mark.parametrize("features", [8, 64, 512])
+def test_novelty_with_the_fast_ranking_is_the_exact_distance(features):
+    # from FAST_DISTANCE_FEATURES on (at 8 features forced), the known states are ranked by a matrix product first:
+    # the result is still the exact pairwise distance of the nearest, bit for bit, and 0 for a known state
+    points, known = wide_states(features)
+    exact = th.cdist(points, known, compute_mode="donot_use_mm_for_euclid_dist").min(dim=1).values
+    with mock.patch.object(exploration, "FAST_DISTANCE_FEATURES", min(FAST_DISTANCE_FEATURES, features)):
+        assert th.equal(novelty(points, known), exact)
+    assert (exact[:40] == 0).all() and (exact[40:] > 0).all()
+
+
+@pytest.mark.parametrize("features", [8, 64, 512])
+def test_observed_transitions_of_wide_states_match_as_feature_by_feature(features):
+    points, states = wide_states(features, seed=1)
+    gen = th.Generator().manual_seed(2)
+    actions = th.randint(0, 3, (points.shape[0],), generator=gen)
+    observed = ObservedTransitions(states, th.randint(0, 3, (states.shape[0],), generator=gen), th.randn(states.shape))
+    predicted = th.zeros(points.shape)
+    with mock.patch.object(exploration, "FAST_DISTANCE_FEATURES", 10**9):  # the feature-by-feature comparison alone
+        expected = apply_observed(points, actions, predicted, observed)
+    with mock.patch.object(exploration, "FAST_DISTANCE_FEATURES", min(FAST_DISTANCE_FEATURES, features)):
+        assert th.equal(apply_observed(points, actions, predicted, observed), expected)
+    assert 0 < int((expected != 0).any(dim=1).sum()) < points.shape[0]  # some nodes matched, some did not
+
+
+def test_squared_distances_are_within_their_error_bound():
+    points, known = wide_states(512)
+    squared, error = squared_distances(points, known)
+    exact = (points.double()[:, None] - known.double()[None]).pow(2).sum(dim=2)
+    assert squared.shape == exact.shape and error.shape == (points.shape[0], 1)
+    assert ((squared - exact).abs() <= error).all()
 
 
 def test_one_step_plan_goes_away_from_the_known_states():
