@@ -270,3 +270,16 @@ def test_committed_distance_benchmark_agrees_with_the_code():
     assert result["fast_distance_features"] == FAST_DISTANCE_FEATURES
     assert all(row["same_actions"] and row["same_novelties"] for row in result["rows"])
     assert all(row["exact_over_fast"] > 1 for row in result["rows"] if row["features"] >= 64)
+
+
+def test_the_distance_figures_in_the_docs_are_the_committed_run():
+    result = json.loads((ROOT / "benchmarks" / "results" / "distances.json").read_text())
+    row = {row["features"]: row for row in result["rows"]}
+    wide, narrow = row[512], row[8]
+    text = " ".join((ROOT / "docs" / "performance.md").read_text().split())
+    assert (
+        f"At 512 features one search (7 actions, depth 3, 2000 known states) takes {wide['ms_per_search']['fast']:.1f} ms "
+        f"against {wide['ms_per_search']['exact']:.1f} ms, {wide['exact_over_fast']:.2f} times less" in text
+    )
+    assert f"the exact differences alone are faster (ratio {narrow['exact_over_fast']:.2f})" in text
+    assert narrow["exact_over_fast"] < 1 and f"From `FAST_DISTANCE_FEATURES` ({result['fast_distance_features']})" in text
