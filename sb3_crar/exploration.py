@@ -124,18 +124,22 @@ def apply_observed(
     if observed is None or observed.states.shape[0] == 0:
         return predicted
     points, states = parents.flatten(1), observed.states.flatten(1).to(parents)
+    same_action = actions[:, None] == observed.actions.to(actions.device)[None]
+    match = None
     if points.shape[1] >= FAST_DISTANCE_FEATURES:
-        # A match (every feature within atol) is within atol * sqrt(features) in L2: the pairs that the fast squared
-        # distances put within that (and their rounding error) are the candidates, checked exactly feature by feature.
+        # A match (every feature within atol) is within atol * sqrt(features) in L2: the pairs of the same action that
+        # the fast squared distances put within that (and their rounding error) are the candidates, checked exactly
+        # feature by feature. More than NOVELTY_CANDIDATES a node (e.g. an encoder that maps everything to one state)
+        # would take more memory than the comparison of every pair, which then runs instead.
         squared, error = squared_distances(points, states)
-        rows, columns = (squared <= points.shape[1] * atol**2 + error).nonzero(as_tuple=True)
-        exact = (points[rows] - states[columns]).abs().amax(dim=1) <= atol
-        close = th.zeros(squared.shape, dtype=th.bool, device=parents.device)
-        close[rows[exact], columns[exact]] = True
-    else:
+        rows, columns = (same_action & (squared <= points.shape[1] * atol**2 + error)).nonzero(as_tuple=True)
+        if rows.numel() <= NOVELTY_CANDIDATES * points.shape[0]:
+            exact = (points[rows] - states[columns]).abs().amax(dim=1) <= atol
+            match = th.zeros_like(same_action)
+            match[rows[exact], columns[exact]] = True
+    if match is None:
         # the largest feature difference of every pair, (N, M), without the (N, M, features) differences in memory
-        close = th.cdist(points, states, p=float("inf")) <= atol
-    match = close & (actions[:, None] == observed.actions.to(actions.device)[None])
+        match = same_action & (th.cdist(points, states, p=float("inf")) <= atol)
     # The last match: argmax of the index among the matches.
     index = th.arange(1, states.shape[0] + 1, device=parents.device) * match
     last = index.argmax(dim=1)

@@ -86,6 +86,12 @@ def test_observed_transitions_of_wide_states_match_as_feature_by_feature(feature
     with mock.patch.object(exploration, "FAST_DISTANCE_FEATURES", min(FAST_DISTANCE_FEATURES, features)):
         assert th.equal(apply_observed(points, actions, predicted, observed), expected)
     assert 0 < int((expected != 0).any(dim=1).sum()) < points.shape[0]  # some nodes matched, some did not
+    # every state one (an encoder that maps everything to one point): too many candidates, every pair is compared
+    one = th.zeros(points.shape)
+    with mock.patch.object(exploration, "FAST_DISTANCE_FEATURES", 10**9):
+        expected = apply_observed(one, actions, predicted, observed._replace(states=th.zeros(states.shape)))
+    with mock.patch.object(exploration, "FAST_DISTANCE_FEATURES", min(FAST_DISTANCE_FEATURES, features)):
+        assert th.equal(apply_observed(one, actions, predicted, observed._replace(states=th.zeros(states.shape))), expected)
 
 
 def test_squared_distances_are_within_their_error_bound():
