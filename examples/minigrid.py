@@ -17,6 +17,8 @@ environment without one): CRAR with ``CnnPolicy`` and planning depth 1, and DQN 
 ``--dqn-q-head linear``, ``--dqn-optimizer sb3``, ``--encoder-activation relu`` and ``--input-range 0 1`` each give
 one of SB3's own DQN's choices instead (one linear Q layer; Adam, gradients clipped at 10; ReLU; images in [0, 1]),
 to find which of them, if any, makes the difference between the two (beyond the paper).
+``--success-fraction F`` gives crar, crar_novelty, dqn and dqn_sb3 alike a :class:`sb3_crar.buffers.SuccessReplayBuffer`:
+a share ``F`` of each batch from the transitions of the training episodes that reached the goal (beyond the paper).
 
 ``--algo ppo_zoo`` adds the yardstick the zoo publishes for MiniGrid: SB3's PPO with the installed rl_zoo3's own
 ``hyperparams/ppo.yml`` entry for the environment (MiniGrid's flat symbolic observation, ``FlatObsWrapper``, not
@@ -64,6 +66,7 @@ from examples.cli import add_common_arguments, parse_settings, set_threads
 from examples.records import experiment_runs, run_metadata, write_json, write_summary
 from examples.stats import compare_means, interval_estimates, interval_text, mean_band
 from sb3_crar import CRAR
+from sb3_crar.buffers import SuccessReplayBuffer
 from sb3_crar.exploration import NoveltyExploration
 from sb3_crar.networks import DEFAULT_NET_ARCH, CRARCnnEncoder
 
@@ -192,6 +195,10 @@ def make_model(algo: str, settings: dict[str, Any], env: VecEnv, seed: int) -> B
     :return: the model
     """
     shared = {name: settings[name] for name in SHARED if name in settings}
+    if settings.get("success_fraction") is not None:  # beyond the paper: successful episodes replayed more often
+        shared |= dict(
+            replay_buffer_class=SuccessReplayBuffer, replay_buffer_kwargs={"success_fraction": settings["success_fraction"]}
+        )
     policy_kwargs = dict(settings["policy_kwargs"])
     if algo in ("crar", "crar_novelty"):
         novelty = {"exploration": "novelty", "exploration_kwargs": settings["novelty"]} if algo == "crar_novelty" else {}
@@ -341,7 +348,8 @@ class ReturnCallback(BaseCallback):
 def agent_settings(algo: str, env_id: str, args: argparse.Namespace) -> dict[str, Any]:
     """
     The settings of one CRAR or DQN run (not ``ppo_zoo``): the zoo's entry for ``env_id`` with the command line's
-    changes (length, buffer, tile size, the encoder flags, the dqn flags, crar_novelty's ``--novelty``).
+    changes (length, buffer, tile size, the encoder flags, the dqn flags, crar_novelty's ``--novelty``, the replay
+    buffer's ``--success-fraction``).
 
     :param algo: ``crar``, ``crar_novelty``, ``dqn`` or ``dqn_sb3``
     :param env_id: a MiniGrid id with an entry in ``zoo_configs/crar.yml``
@@ -368,6 +376,8 @@ def agent_settings(algo: str, env_id: str, args: argparse.Namespace) -> dict[str
         settings["policy_kwargs"] = {**settings["policy_kwargs"], "features_extractor_kwargs": extractor}
     if algo == "dqn":
         settings["dqn_q_head"], settings["dqn_optimizer"] = args.dqn_q_head, args.dqn_optimizer
+    if args.success_fraction is not None:
+        settings["success_fraction"] = args.success_fraction
     if algo == "crar_novelty":
         # every setting of the option, the defaults included, so that the record does not depend on them
         settings["novelty"] = dataclasses.asdict(NoveltyExploration.from_kwargs({**NOVELTY, **args.novelty}))
@@ -468,6 +478,7 @@ AGENT_SETTINGS: dict[str, Any] = {
     "novelty": None,
     "dqn_q_head": "crar",
     "dqn_optimizer": "crar",
+    "success_fraction": None,
 }
 
 
@@ -673,6 +684,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="dqn's optimizer: CRAR's (RMSprop, rho 0.9, eps 1e-4, gradients clipped at 1.0; the default) or SB3's "
         "DQN's (Adam, clipped at 10)",
     )
+    parser.add_argument(
+        "--success-fraction",
+        type=float,
+        default=None,
+        help="share of each batch drawn from the transitions of the training episodes that reached the goal "
+        "(sb3_crar.buffers.SuccessReplayBuffer, beyond the paper; default: none, SB3's uniform replay buffer)",
+    )
     parser.add_argument("--eval-freq", type=int, default=10_000, help="environment steps between evaluations (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     parser.add_argument("--final-episodes", type=int, default=100, help="episodes of the final score")
@@ -690,14 +708,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main() -> None:
-    parser = build_parser()
-    args = parser.parse_args()
-    args.output_dir = Path(args.output_dir)
-    args.novelty = parse_settings(parser, "--novelty", args.novelty)
-    if args.aggregate is not None:
-        print(summary_markdown(aggregate_runs(args.aggregate, args.output_dir)))
-        return
+def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """
+    Refuse, before anything trains, a flag out of its range or given to an agent it does not apply to.
+
+    :param parser: the parser, whose ``error`` exits with the message
+    :param args: the parsed command line
+    """
     if args.latent_dim is not None and args.latent_dim < 1:
         parser.error(f"--latent-dim: features of the abstract state, an integer >= 1, got {args.latent_dim}")
     if args.encoder_net_arch is not None and min(args.encoder_net_arch) < 1:
@@ -716,6 +733,13 @@ def main() -> None:
         if getattr(args, flag) != "crar" and not_dqn:
             name = "--" + flag.replace("_", "-")
             parser.error(f"{name}: a setting of dqn only, not of {', '.join(not_dqn)}")
+    if args.success_fraction is not None:
+        if not 0 <= args.success_fraction <= 1:
+            parser.error(f"--success-fraction: a share of the batch, in [0, 1], got {args.success_fraction}")
+        if "ppo_zoo" in args.algo:
+            parser.error(
+                "--success-fraction: a setting of the replay buffers of crar, crar_novelty, dqn and dqn_sb3, not ppo_zoo"
+            )
     if "ppo_zoo" in args.algo:
         for env_id in args.env:
             zoo_ppo_settings(env_id)  # every environment has an entry, before anything trains
@@ -723,6 +747,17 @@ def main() -> None:
         if ignored and set(args.algo) == {"ppo_zoo"}:
             flags = ", ".join("--" + flag.replace("_", "-") for flag in ignored)
             parser.error(f"{flags}: not a setting of --algo ppo_zoo (the zoo's PPO entry sets its own)")
+
+
+def main() -> None:
+    parser = build_parser()
+    args = parser.parse_args()
+    args.output_dir = Path(args.output_dir)
+    args.novelty = parse_settings(parser, "--novelty", args.novelty)
+    if args.aggregate is not None:
+        print(summary_markdown(aggregate_runs(args.aggregate, args.output_dir)))
+        return
+    check_arguments(parser, args)
     set_threads(args.threads)
     for env_id in args.env:
         for seed in args.seed:

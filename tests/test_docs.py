@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 import sb3_crar
+from sb3_crar.buffers import SuccessReplayBuffer
 from sb3_crar.exploration import NoveltyExploration
 from sb3_crar.losses import LOSS_TERMS
 from sb3_crar.policies import CnnPolicy, CRARPolicy
@@ -77,12 +78,26 @@ def forwards_the_rest(cls: type) -> bool:
     return any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())
 
 
+#: SB3's ``ReplayBuffer``'s own arguments (the algorithm sets most): not rows of the ``SuccessReplayBuffer`` table.
+BUFFER_ARGUMENTS = {
+    "self",
+    "buffer_size",
+    "observation_space",
+    "action_space",
+    "device",
+    "n_envs",
+    "optimize_memory_usage",
+    "handle_timeout_termination",
+}
+
+
 @pytest.mark.parametrize(
     "heading, cls, skip",
     [
         ("## `CRAR`", sb3_crar.CRAR, NOT_SETTINGS["CRAR"]),
         ("## `policy_kwargs`: `CRARPolicy`", CRARPolicy, NOT_SETTINGS["CRARPolicy"]),
         ("## `exploration_kwargs`: `NoveltyExploration`", NoveltyExploration, {"self"}),
+        ("## `replay_buffer_kwargs`: `SuccessReplayBuffer`", SuccessReplayBuffer, BUFFER_ARGUMENTS),
     ],
 )
 def test_settings_table_equals_the_signature(heading: str, cls: type, skip: set[str]) -> None:

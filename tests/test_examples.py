@@ -614,6 +614,9 @@ def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take(tmp_path):
         (["--input-range", "0", "1", "--algo", "ppo_zoo"], "--input-range: a setting of crar, crar_novelty and dqn only"),
         (["--dqn-q-head", "linear", "--algo", "crar", "dqn"], "--dqn-q-head: a setting of dqn only, not of crar"),
         (["--dqn-optimizer", "sb3", "--algo", "dqn", "dqn_sb3"], "--dqn-optimizer: a setting of dqn only, not of dqn_sb3"),
+        (["--success-fraction", "1.5"], "--success-fraction: a share of the batch, in [0, 1], got 1.5"),
+        (["--success-fraction", "nan"], "--success-fraction: a share of the batch, in [0, 1], got nan"),
+        (["--success-fraction", "0.25", "--algo", "ppo_zoo"], "--success-fraction: a setting of the replay buffers of crar"),
     ],
 )
 def test_minigrid_refuses_an_encoder_it_cannot_build(tmp_path, args, message):

@@ -15,10 +15,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
 from torch import nn
 
 from examples import minigrid as minigrid_example
 from sb3_crar import CRAR
+from sb3_crar.buffers import SuccessReplayBuffer
 
 ZOO_ENVS = ("MiniGrid-Empty-8x8-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0", "MiniGrid-KeyCorridorS3R1-v0")
 
@@ -129,7 +131,9 @@ def test_the_encoder_settings_reach_crar_and_dqn_alike(algo):
 
 def flag_settings(algo: str, *flags: str) -> dict:
     """The settings of one DoorKey-5x5 run of ``algo`` as :mod:`examples.minigrid` makes them from ``flags``."""
-    args = minigrid_example.build_parser().parse_args(["--env", "MiniGrid-DoorKey-5x5-v0", "--buffer-size", "10", *flags])
+    parser = minigrid_example.build_parser()
+    args = parser.parse_args(["--env", "MiniGrid-DoorKey-5x5-v0", "--buffer-size", "10", *flags])
+    args.novelty = minigrid_example.parse_settings(parser, "--novelty", args.novelty)  # as main() does
     return minigrid_example.agent_settings(algo, "MiniGrid-DoorKey-5x5-v0", args)
 
 
@@ -162,6 +166,19 @@ def test_the_dqn_variants_change_one_thing_each(flags, variant):
     activations = {type(m) for m in encoder.modules() if isinstance(m, (nn.Tanh, nn.ReLU))}
     assert activations == ({nn.ReLU} if variant == "activation_fn" else {nn.Tanh})
     assert (encoder.input_scale, encoder.input_shift) == ((1.0, 0.0) if variant == "input_range" else (2.0, -1.0))
+
+
+@pytest.mark.parametrize("algo", ["crar", "crar_novelty", "dqn", "dqn_sb3"])
+def test_success_fraction_gives_every_agent_the_success_replay_buffer(algo):
+    pytest.importorskip("minigrid")
+    pytest.importorskip("yaml")
+    settings = flag_settings(algo, "--success-fraction", "0.25")
+    assert settings["success_fraction"] == 0.25 and "success_fraction" not in flag_settings(algo)
+    env = minigrid_example.make_env("MiniGrid-DoorKey-5x5-v0", settings["tile_size"], 0)
+    model = minigrid_example.make_model(algo, settings, env, 0)
+    assert isinstance(model.replay_buffer, SuccessReplayBuffer) and model.replay_buffer.success_fraction == 0.25
+    plain = minigrid_example.make_model(algo, flag_settings(algo), env, 0)
+    assert type(plain.replay_buffer) is ReplayBuffer
 
 
 def test_aggregation_refuses_one_agent_whose_seeds_differ_in_settings(tmp_path):
