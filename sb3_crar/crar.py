@@ -651,8 +651,9 @@ class CRAR(ResumableOffPolicyAlgorithm):
             for env in np.flatnonzero(started):
                 self._explorer.start_episode(int(env), self._last_obs[env])  # type: ignore[index]
         if self._explorer.steps_to_refresh <= 0:
-            sample = self.replay_buffer.sample(self._novelty.memory_size, env=self._vec_normalize_env).observations
-            self._explorer.refresh(self.policy, sample)  # type: ignore[arg-type]
+            # uniformly over the buffer, whatever a subclass's sample() favours (SuccessReplayBuffer's successes)
+            sample = ReplayBuffer.sample(self.replay_buffer, self._novelty.memory_size, env=self._vec_normalize_env)
+            self._explorer.refresh(self.policy, sample.observations)  # type: ignore[arg-type]
         return self._explorer
 
     def _store_transition(

@@ -168,3 +168,23 @@ def test_sb3s_dqn_learns_with_it():
         seed=0,
     ).learn(200)
     assert isinstance(model.replay_buffer, SuccessReplayBuffer) and model.replay_buffer.successful.any()
+
+
+def test_the_novelty_options_known_states_are_a_uniform_sample_of_the_buffer(
+    make_crar: Callable[..., CRAR], monkeypatch: pytest.MonkeyPatch
+):
+    # the option's refresh draws its memory_size states with SB3's uniform sample, not the successes-first one
+    sizes: list[int] = []
+    original = SuccessReplayBuffer.sample
+
+    def spy(self: SuccessReplayBuffer, batch_size: int, env: Any = None) -> Any:
+        sizes.append(batch_size)
+        return original(self, batch_size, env)
+
+    monkeypatch.setattr(SuccessReplayBuffer, "sample", spy)
+    novelty = {"episode_fraction": 1.0, "memory_size": 16, "refresh_interval": 50}
+    model = success_model(make_crar, exploration="novelty", exploration_kwargs=novelty).learn(200)
+    assert model._explorer is not None
+    known = model._explorer.known
+    assert known is not None and known.shape[0] == 16  # refreshed with 16 states
+    assert sizes and set(sizes) == {8}  # the training batches only
