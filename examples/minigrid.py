@@ -19,6 +19,8 @@ one of SB3's own DQN's choices instead (one linear Q layer; Adam, gradients clip
 to find which of them, if any, makes the difference between the two (beyond the paper).
 ``--success-fraction F`` gives crar, crar_novelty, dqn and dqn_sb3 alike a :class:`sb3_crar.buffers.SuccessReplayBuffer`:
 a share ``F`` of each batch from the transitions of the training episodes that reached the goal (beyond the paper).
+``--final-depths 0`` also scores CRAR's final deterministic policy at planning depth 0 (argmax of Q, without the
+model), to tell a Q function that was not learned from a model that plans badly on a learned one.
 
 ``--algo ppo_zoo`` adds the yardstick the zoo publishes for MiniGrid: SB3's PPO with the installed rl_zoo3's own
 ``hyperparams/ppo.yml`` entry for the environment (MiniGrid's flat symbolic observation, ``FlatObsWrapper``, not
@@ -407,6 +409,10 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         env = make_env(env_id, settings["tile_size"], seed)
         eval_env = make_env(env_id, settings["tile_size"], seed + EVAL_SEED_OFFSET)
         model = make_model(algo, settings, env, seed)
+        if isinstance(model, CRAR) and args.final_depths:  # each depth checked against the action space before training
+            for depth in args.final_depths:
+                model.planning_depth = depth
+            model.planning_depth = settings["planning_depth"]
         recorded = {
             **{k: v for k, v in settings.items() if k != "policy_kwargs"},
             "policy_kwargs": repr(settings["policy_kwargs"]),
@@ -430,6 +436,13 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         }
     final = {algo: mean_return(model, eval_env, args.final_episodes)}
     final_epsilon = {algo: mean_return(model, eval_env, args.final_episodes, FINAL_EPSILON, seed)}
+    by_depth: dict[str, float] = {}
+    if args.final_depths and isinstance(model, CRAR):  # after the two scores above, which they leave as they were
+        trained_depth = model.planning_depth
+        for depth in args.final_depths:
+            model.planning_depth = depth
+            by_depth[str(depth)] = mean_return(model, eval_env, args.final_episodes)
+        model.planning_depth = trained_depth
     meta["wall_seconds"] = round(time.perf_counter() - start, 1)
     result = {
         "experiment": "minigrid",
@@ -447,6 +460,7 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
         "history": history,
         "final": final,
         "final_epsilon": {"epsilon": FINAL_EPSILON, **final_epsilon},
+        **({"final_by_depth": by_depth} if by_depth else {}),
         "training": training,
         "speed": {"train_seconds": round(train_seconds, 1), "steps_per_second": round(timesteps / train_seconds, 2)},
     }
@@ -454,7 +468,8 @@ def run(algo: str, env_id: str, seed: int, args: argparse.Namespace) -> dict[str
     print(
         f"{algo} {env_id} seed {seed}: final mean return {final[algo]:.3f} (epsilon {FINAL_EPSILON}: "
         f"{final_epsilon[algo]:.3f}; {train_seconds:.0f} s; "
-        f"{training['episodes_reaching_goal']} of {training['episodes']} training episodes reached the goal)",
+        f"{training['episodes_reaching_goal']} of {training['episodes']} training episodes reached the goal)"
+        + "".join(f"; planning depth {depth}: {value:.3f}" for depth, value in by_depth.items()),
         flush=True,
     )
     return result
@@ -691,6 +706,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="share of each batch drawn from the transitions of the training episodes that reached the goal "
         "(sb3_crar.buffers.SuccessReplayBuffer, beyond the paper; default: none, SB3's uniform replay buffer)",
     )
+    parser.add_argument(
+        "--final-depths",
+        type=int,
+        nargs="+",
+        default=[],
+        metavar="D",
+        help="crar and crar_novelty: also score the final model's deterministic policy at these planning depths "
+        "(0: argmax of Q, without the model), recorded as final_by_depth",
+    )
     parser.add_argument("--eval-freq", type=int, default=10_000, help="environment steps between evaluations (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     parser.add_argument("--final-episodes", type=int, default=100, help="episodes of the final score")
@@ -708,9 +732,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+def check_encoder_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """
-    Refuse, before anything trains, a flag out of its range or given to an agent it does not apply to.
+    Refuse an encoder or DQN flag out of its range or given to an agent that builds its own.
 
     :param parser: the parser, whose ``error`` exits with the message
     :param args: the parsed command line
@@ -733,6 +757,21 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         if getattr(args, flag) != "crar" and not_dqn:
             name = "--" + flag.replace("_", "-")
             parser.error(f"{name}: a setting of dqn only, not of {', '.join(not_dqn)}")
+
+
+def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """
+    Refuse, before anything trains, a flag out of its range or given to an agent it does not apply to.
+
+    :param parser: the parser, whose ``error`` exits with the message
+    :param args: the parsed command line
+    """
+    check_encoder_arguments(parser, args)
+    if args.final_depths:
+        if min(args.final_depths) < 0:
+            parser.error(f"--final-depths: planning depths, integers >= 0, got {args.final_depths}")
+        if not_crar := [algo for algo in args.algo if algo not in ("crar", "crar_novelty")]:
+            parser.error(f"--final-depths: a setting of crar and crar_novelty only, not of {', '.join(not_crar)}")
     if args.success_fraction is not None:
         if not 0 <= args.success_fraction <= 1:
             parser.error(f"--success-fraction: a share of the batch, in [0, 1], got {args.success_fraction}")

@@ -617,6 +617,11 @@ def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take(tmp_path):
         (["--success-fraction", "1.5"], "--success-fraction: a share of the batch, in [0, 1], got 1.5"),
         (["--success-fraction", "nan"], "--success-fraction: a share of the batch, in [0, 1], got nan"),
         (["--success-fraction", "0.25", "--algo", "ppo_zoo"], "--success-fraction: a setting of the replay buffers of crar"),
+        (["--final-depths", "0", "-1"], "--final-depths: planning depths, integers >= 0, got [0, -1]"),
+        (
+            ["--final-depths", "0", "--algo", "crar", "dqn"],
+            "--final-depths: a setting of crar and crar_novelty only, not of dqn",
+        ),
     ],
 )
 def test_minigrid_refuses_an_encoder_it_cannot_build(tmp_path, args, message):
@@ -645,3 +650,17 @@ def test_minigrid_dqn_variants_are_recorded(tmp_path, run_example):
     assert settings["dqn_q_head"] == "linear" and settings["dqn_optimizer"] == "sb3"
     assert "'activation_fn': <class 'torch.nn.modules.activation.ReLU'>" in settings["policy_kwargs"]
     assert "'input_range': (0.0, 1.0)" in settings["policy_kwargs"]
+
+
+@pytest.mark.slow
+def test_minigrid_records_the_success_buffer_and_the_final_score_at_other_depths(tmp_path, run_example):
+    pytest.importorskip("minigrid")
+    pytest.importorskip("yaml")
+    args = ["--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100"]
+    args += ["--buffer-size", "200", "--eval-freq", "0", "--final-episodes", "2", "--algo", "crar"]
+    args += ["--success-fraction", "0.5", "--final-depths", "0", "2"]
+    completed = run_example("minigrid", "--threads", "1", *args, "--output-dir", str(tmp_path))
+    run = json.loads((tmp_path / "runs" / "MiniGrid-Empty-5x5-v0" / "crar_seed0.json").read_text())
+    assert run["settings"]["success_fraction"] == 0.5 and run["settings"]["planning_depth"] == 1
+    assert set(run["final_by_depth"]) == {"0", "2"} and all(0 <= v <= 1 for v in run["final_by_depth"].values())
+    assert "planning depth 0:" in completed.stdout
