@@ -32,7 +32,6 @@ COMMIT = re.compile(r"[0-9a-f]{7,40}(\+dirty)?")
 
 #: Committed files that predate complete records, with what they lack; each is to be rerun (or its row dropped).
 INCOMPLETE: dict[str, str] = {
-    "results/exploration_100k/runs/crar_seed0.json": "segments without machine; the top's start is the last segment's",
     "results/simple_maze_100k_interpretability/results.json": "segments without machine; the top's start is the first "
     "segment's but no list of commits",
 }
