@@ -17,6 +17,7 @@ import functools
 import json
 import math
 import re
+import subprocess
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -236,6 +237,16 @@ DOORKEY_DIAGNOSIS = (
     ("SB3's DQN itself (`--algo dqn_sb3`)", "dqn_sb3", "results/minigrid_dqn_sb3/DoorKey-5x5/summary.json"),
 )
 
+#: The third check on DoorKey-5x5 (issue 30): CRAR with SB3's DQN's encoder choices, and the option with the
+#: successful episodes replayed more often; (label, algo, summary) per row of the docs table.
+CRAR_SB3_ENCODER = "results/minigrid_crar_sb3_encoder/DoorKey-5x5/summary.json"
+SUCCESS_REPLAY = "results/minigrid_success_replay/DoorKey-5x5/summary.json"
+CRAR_CHECKS = (
+    ("epsilon-greedy, SB3's DQN's encoder choices, 512 features", "crar", CRAR_SB3_ENCODER),
+    ("the option, SB3's DQN's encoder choices, 512 features", "crar_novelty", CRAR_SB3_ENCODER),
+    ("the option, `--success-fraction 0.25`", "crar_novelty", SUCCESS_REPLAY),
+    ("the option without it (the first table, `random_ties=True`)", "crar_novelty", DOORKEY_TIES),
+)
 
 # ----------------------------------------------------------------------------------------------------------------
 # the numbers that the files hold only in parts
@@ -1117,6 +1128,10 @@ DOCS_TABLES: dict[str, tuple[DocRow, ...]] = {
     "| training episodes reaching the goal, per seed | their share, mean [95 % CI] | training time (s), per seed |": tuple(
         (label, per_seed_row(algo, file)) for label, algo, file in DOORKEY_DIAGNOSIS
     ),
+    "| CRAR on DoorKey-5x5, with | seeds | final return, per seed | with epsilon 0.05, per seed "
+    "| training episodes reaching the goal, per seed | their share, mean [95 % CI] | training time (s), per seed |": tuple(
+        (label, per_seed_row(algo, file)) for label, algo, file in CRAR_CHECKS
+    ),
     "| agent | seeds | final return, per seed | with epsilon 0.05, per seed | training episodes reaching the goal, "
     "per seed | their share, mean [95 % CI] | training time (s), per seed |": tuple(
         (label, per_seed_row(algo))
@@ -1583,3 +1598,95 @@ def test_the_doorkey_diagnosis_conclusion_is_its_summaries() -> None:
         f"even by SB3's own DQN: in {len(learned(sb3))} of {len(sb3['seeds'])}, and by DQN on CRAR's encoder with SB3's "
         f"choices (ReLU, [0, 1] inputs, 512 features) in {len(learned(together))} of {len(together['seeds'])}" in guide
     )
+
+
+def test_the_third_doorkey_check_in_the_docs_is_its_run_files() -> None:
+    """CRAR with SB3's DQN's encoder choices, and the option with SuccessReplayBuffer: each folder's runs have the
+    flags and the commits that the docs give, and what the text says of them holds in every run."""
+    text = docs_text("results.md")
+    epsilon = diagnosis_runs("minigrid_crar_sb3_encoder", "crar")
+    novelty = diagnosis_runs("minigrid_crar_sb3_encoder", "crar_novelty")
+    success = diagnosis_runs("minigrid_success_replay", "crar_novelty")
+    encoder = ("'latent_dim': 512", "'net_arch': [512]", "ReLU", "'input_range': (0.0, 1.0)")
+    assert epsilon and novelty and success
+    assert all(all(kwarg in run["settings"]["policy_kwargs"] for kwarg in encoder) for run in epsilon + novelty)
+    assert not any("success_fraction" in run["settings"] for run in epsilon + novelty)
+    assert all(run["settings"]["success_fraction"] == 0.25 for run in success)
+    assert all("'latent_dim': 8" in run["settings"]["policy_kwargs"] for run in success)
+    by_seed = {run["seed"]: run for run in epsilon}
+    assert by_seed[7]["meta"]["commit"] == "ac4524c" and by_seed[6]["meta"]["commit"] == "190153d"
+    assert by_seed[6]["meta"]["argv"][-2:] == ["--final-depths", "0"]
+    assert "seed 7 from `ac4524c`, seed 6 from `190153d` with `--final-depths 0`" in text
+    for runs, named in ((novelty, "`--algo crar_novelty`, "), (success, "`--output-dir results/minigrid_success_replay`, ")):
+        (commit,) = {run["meta"]["commit"] for run in runs}
+        assert "+" not in commit and f"{named}{seeds_named(runs)}from `{commit}`" in text
+    # the runs with --final-depths 0 scored their greedy Q policy (no model) too
+    assert all("final_by_depth" in run for run in novelty) and by_seed[6]["final_by_depth"] == {"0": 0.0}
+
+
+def test_crar_seed_6_run_again_repeats_its_first_record() -> None:
+    """Seed 6 of epsilon-greedy CRAR with SB3's encoder choices ran twice, from ac4524c (committed in 6b0992c, whose
+    file the second run replaced) and from 190153d with --final-depths 0: the same record but for the times and the
+    added score."""
+    path = "results/minigrid_crar_sb3_encoder/runs/MiniGrid-DoorKey-5x5-v0/crar_seed6.json"
+    shown = subprocess.run(["git", "show", f"6b0992c:{path}"], cwd=ROOT, capture_output=True, text=True)
+    if shown.returncode != 0:
+        pytest.skip("needs the repository's history (commit 6b0992c)")
+    first, again = json.loads(shown.stdout), load(path)
+    assert first["meta"]["commit"] == "ac4524c" and "final_by_depth" not in first
+    assert but_the_times(first) == {key: value for key, value in but_the_times(again).items() if key != "final_by_depth"}
+    assert "its run from `ac4524c`, committed in `6b0992c`, gave the same record but the times" in docs_text("results.md")
+
+
+def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
+    """What the paragraph after the third check's table says: the option with SB3's encoder choices learned the task
+    in seed 6 (not at planning depth 0), epsilon-greedy CRAR with them in neither seed where DQN with them did, and
+    the success buffer did not make the option learn it."""
+    text = docs_text("results.md")
+    novelty = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar_novelty")}
+    epsilon = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar")}
+    success = {run["seed"]: run for run in diagnosis_runs("minigrid_success_replay", "crar_novelty")}
+    without = {run["seed"]: run for run in diagnosis_runs("minigrid_random_ties", "crar_novelty")}
+    dqn = {run["seed"]: run for run in diagnosis_runs("minigrid_dqn_all_sb3")}
+    learned = novelty[6]
+    goals = learned["training"]["episodes_reaching_goal"]
+    assert (
+        f"final return {learned['final']['crar_novelty']:.3f} ({learned['final_epsilon']['crar_novelty']:.3f} with "
+        f"epsilon 0.05), and its training episodes reached the goal {goals} times, against "
+        f"{epsilon[6]['training']['episodes_reaching_goal']} for epsilon-greedy CRAR with the same encoder and seed "
+        "(one seed each)" in text
+    )
+    assert learned["final"]["crar_novelty"] > 0 and learned["final_by_depth"] == {"0": 0.0}
+    assert "Its greedy Q policy without the model (`--final-depths 0`, planning depth 0) scores 0.000" in text
+    assert sorted(epsilon) == [6, 7] and not any(run["final"]["crar"] for run in epsilon.values())
+    assert epsilon[6]["final_by_depth"] == {"0": 0.0}
+    assert all(dqn[seed]["final"]["dqn"] > 0 for seed in (6, 7))
+    assert f"DQN with all of SB3's choices did ({dqn[6]['final']['dqn']:.3f}, {dqn[7]['final']['dqn']:.3f})" in text
+    assert sorted(success) == [0] and not success[0]["final"]["crar_novelty"]
+    assert (
+        f"did not make the option learn the task in seed 0 ({success[0]['training']['episodes_reaching_goal']} goal "
+        f"episodes, against {without[0]['training']['episodes_reaching_goal']} without)" in text
+    )
+    assert f"the seed 6 run trained for {learned['speed']['train_seconds']:.0f} s beside another run" in text
+
+
+def test_the_rerun_of_exploration_100k_seed_0_is_described_by_its_files() -> None:
+    """Seed 0 of Fig. 7 at 100k steps ran again in one segment; the docs give its commit and wall time, and how it
+    differs from its first, resumed run (the file that ``dd40a75`` committed)."""
+    text = docs_text("results.md")
+    run = load(EXPLORATION_100K_RUN)
+    (segment,) = run["meta"]["segments"]
+    assert segment["commit"] == run["meta"]["commit"] == "ac4524c" and segment["from_step"] == 0
+    minutes = round(run["meta"]["wall_seconds"] / 60)
+    assert f"Seed 0 ran again from `ac4524c`, in one segment of {minutes} min" in text
+    shown = subprocess.run(["git", "show", f"dd40a75:{EXPLORATION_100K_RUN}"], cwd=ROOT, capture_output=True, text=True)
+    if shown.returncode != 0:
+        pytest.skip("needs the repository's history (commit dd40a75)")
+    first = json.loads(shown.stdout)
+    assert [segment["commit"] for segment in first["meta"]["segments"]] == ["30f38c7", "30f38c7"]
+    top = {
+        name: (first["policies"][name]["top_cells_mean"], run["policies"][name]["top_cells_mean"]) for name in run["policies"]
+    }
+    before, now = top["novelty_epsilon"]
+    assert f"`novelty_epsilon` reached {now:.1f} top cells in 100 steps against {before:.1f} before" in text
+    assert all(old == new for name, (old, new) in top.items() if name != "novelty_epsilon")
