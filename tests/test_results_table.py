@@ -1690,3 +1690,13 @@ def test_the_rerun_of_exploration_100k_seed_0_is_described_by_its_files() -> Non
     before, now = top["novelty_epsilon"]
     assert f"`novelty_epsilon` reached {now:.1f} top cells in 100 steps against {before:.1f} before" in text
     assert all(old == new for name, (old, new) in top.items() if name != "novelty_epsilon")
+
+
+def test_the_crar_page_says_what_the_third_doorkey_check_found() -> None:
+    novelty = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar_novelty")}
+    epsilon = diagnosis_runs("minigrid_crar_sb3_encoder", "crar")
+    assert [run["seed"] for run in epsilon] == [6, 7] and not any(run["final"]["crar"] for run in epsilon)
+    assert (
+        f"the option's greedy policy reached the goal in seed 6 (final return {novelty[6]['final']['crar_novelty']:.3f}, "
+        "one seed), where epsilon-greedy CRAR with them did not (seeds 6 and 7)" in docs_text("crar.md")
+    )
