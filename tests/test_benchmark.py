@@ -134,17 +134,19 @@ def test_sections_run_alone(tmp_path):
     assert refused.returncode != 0 and "guard needs gradient_step" in refused.stderr
 
 
+def run_module(module: str, *args: str, timeout: float) -> subprocess.CompletedProcess:
+    """Run ``python -m module args`` from the repository root and check that it succeeds."""
+    completed = subprocess.run(
+        [sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    return completed
+
+
 @pytest.mark.slow
 def test_layer_table_covers_every_layer_of_the_trunk(tmp_path):
     output = tmp_path / "layers.md"
-    completed = subprocess.run(
-        [sys.executable, "-m", "benchmarks.layers", "--batch", "2", "--repeats", "1", "--output", str(output)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert completed.returncode == 0, completed.stderr[-3000:]
+    run_module("benchmarks.layers", "--batch", "2", "--repeats", "1", "--output", str(output), timeout=120)
     layers, algorithms = output.read_text().split("## Each convolution with each algorithm PyTorch offers")
     rows = [line for line in layers.splitlines() if line.startswith("| ") and line[2].isdigit()]
     assert len(rows) == 10  # pad, conv, tanh, pad, conv, pool, tanh, conv, pool, tanh
@@ -243,14 +245,7 @@ def test_device_cuda_is_refused_without_cuda(
 
 @pytest.mark.slow
 def test_distance_benchmark_writes_its_table_and_both_ways_agree(tmp_path):
-    completed = subprocess.run(
-        [sys.executable, "-m", "benchmarks.distances", "--rounds", "1", "--searches", "1", "--output-dir", str(tmp_path)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert completed.returncode == 0, completed.stderr[-3000:]
+    run_module("benchmarks.distances", "--rounds", "1", "--searches", "1", "--output-dir", str(tmp_path), timeout=300)
     result = json.loads((tmp_path / "distances.json").read_text())
     assert [row["features"] for row in result["rows"]] == [8, 16, 32, 64, 128, 512]
     assert all(row["same_actions"] and row["same_novelties"] for row in result["rows"])

@@ -511,11 +511,15 @@ def test_transfer_example_smoke(tmp_path, run_example):
 
 
 # -- minigrid ----------------------------------------------------------------------------------------------------------
+#: A MiniGrid run of a few hundred steps: Empty-5x5, seed 0, learning from step 100.
+TINY_MINIGRID = ("--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100")
+
+
 @pytest.mark.slow
 def test_minigrid_writes_one_file_per_algo_env_and_seed(tmp_path, run_example):
     pytest.importorskip("minigrid")
     pytest.importorskip("yaml")
-    args = ["--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100"]
+    args = [*TINY_MINIGRID]
     args += ["--buffer-size", "200", "--eval-freq", "100", "--eval-episodes", "1", "--final-episodes", "2"]
     args += ["--latent-dim", "5", "--encoder-net-arch", "16"]
     run_example("minigrid", "--threads", "1", *args, "--algo", "crar", "crar_novelty", "dqn", "--output-dir", str(tmp_path))
@@ -642,7 +646,7 @@ def test_minigrid_dqn_variants_are_recorded(tmp_path, run_example):
     the run trains and its record says which."""
     pytest.importorskip("minigrid")
     pytest.importorskip("yaml")
-    args = ["--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100"]
+    args = [*TINY_MINIGRID]
     args += ["--buffer-size", "200", "--eval-freq", "0", "--final-episodes", "2", "--algo", "dqn"]
     args += ["--dqn-q-head", "linear", "--dqn-optimizer", "sb3", "--encoder-activation", "relu", "--input-range", "0", "1"]
     run_example("minigrid", "--threads", "1", *args, "--output-dir", str(tmp_path))
@@ -656,7 +660,7 @@ def test_minigrid_dqn_variants_are_recorded(tmp_path, run_example):
 def test_minigrid_records_the_success_buffer_and_the_final_score_at_other_depths(tmp_path, run_example):
     pytest.importorskip("minigrid")
     pytest.importorskip("yaml")
-    args = ["--env", "MiniGrid-Empty-5x5-v0", "--seed", "0", "--timesteps", "200", "--learning-starts", "100"]
+    args = [*TINY_MINIGRID]
     args += ["--buffer-size", "200", "--eval-freq", "0", "--final-episodes", "2", "--algo", "crar"]
     args += ["--success-fraction", "0.5", "--final-depths", "0", "2"]
     completed = run_example("minigrid", "--threads", "1", *args, "--output-dir", str(tmp_path))
