@@ -233,6 +233,11 @@ DOORKEY_DIAGNOSIS = (
     ("CRAR's choices (the table above)", "dqn", DOORKEY_5X5),
     ("`--dqn-optimizer sb3`", "dqn", "results/minigrid_dqn_optimizer_sb3/DoorKey-5x5/summary.json"),
     ("`--dqn-q-head linear`, one seed", "dqn", "results/minigrid_dqn_q_head_linear/DoorKey-5x5/summary.json"),
+    (
+        "SB3's DQN's encoder choices alone (CRAR's Q head and optimizer), one seed",
+        "dqn",
+        "results/minigrid_dqn_sb3_encoder/DoorKey-5x5/summary.json",
+    ),
     ("all of SB3's DQN's choices, 512 features", "dqn", "results/minigrid_dqn_all_sb3/DoorKey-5x5/summary.json"),
     ("SB3's DQN itself (`--algo dqn_sb3`)", "dqn_sb3", "results/minigrid_dqn_sb3/DoorKey-5x5/summary.json"),
 )
@@ -1617,9 +1622,12 @@ def test_the_third_doorkey_check_in_the_docs_is_its_run_files() -> None:
     assert by_seed[7]["meta"]["commit"] == "ac4524c" and by_seed[6]["meta"]["commit"] == "190153d"
     assert by_seed[6]["meta"]["argv"][-2:] == ["--final-depths", "0"]
     assert "seed 7 from `ac4524c`, seed 6 from `190153d` with `--final-depths 0`" in text
-    for runs, named in ((novelty, "`--algo crar_novelty`, "), (success, "`--output-dir results/minigrid_success_replay`, ")):
-        (commit,) = {run["meta"]["commit"] for run in runs}
-        assert "+" not in commit and f"{named}{seeds_named(runs)}from `{commit}`" in text
+    (commit,) = {run["meta"]["commit"] for run in novelty}
+    assert f"`--algo crar_novelty`, {seeds_named(novelty)}from `{commit}`" in text
+    first, second = success
+    assert (first["seed"], first["meta"]["commit"], second["seed"], second["meta"]["commit"]) == (0, "e13496b", 1, "190153d")
+    assert "`--output-dir results/minigrid_success_replay`, seed 0 from `e13496b`, seed 1 from `190153d`" in text
+    assert "final_by_depth" not in first and second["meta"]["argv"][-2:] == ["--final-depths", "0"]
     # the runs with --final-depths 0 scored their greedy Q policy (no model) too
     assert all("final_by_depth" in run for run in novelty) and by_seed[6]["final_by_depth"] == {"0": 0.0}
 
@@ -1662,10 +1670,11 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     assert epsilon[6]["final_by_depth"] == {"0": 0.0}
     assert all(dqn[seed]["final"]["dqn"] > 0 for seed in (6, 7))
     assert f"DQN with all of SB3's choices did ({dqn[6]['final']['dqn']:.3f}, {dqn[7]['final']['dqn']:.3f})" in text
-    assert sorted(success) == [0] and not success[0]["final"]["crar_novelty"]
+    assert sorted(success) == [0, 1] and not any(run["final"]["crar_novelty"] for run in success.values())
+    found, before = ([runs[seed]["training"]["episodes_reaching_goal"] for seed in (0, 1)] for runs in (success, without))
     assert (
-        f"did not make the option learn the task in seed 0 ({success[0]['training']['episodes_reaching_goal']} goal "
-        f"episodes, against {without[0]['training']['episodes_reaching_goal']} without)" in text
+        f"did not make the option learn the task in seeds 0 and 1 ({found[0]} and {found[1]} goal episodes, against "
+        f"{before[0]} and {before[1]} without)" in text
     )
     assert f"the seed 6 run trained for {learned['speed']['train_seconds']:.0f} s beside another run" in text
 
@@ -1700,3 +1709,16 @@ def test_the_crar_page_says_what_the_third_doorkey_check_found() -> None:
         f"the option's greedy policy reached the goal in seed 6 (final return {novelty[6]['final']['crar_novelty']:.3f}, "
         "one seed), where epsilon-greedy CRAR with them did not (seeds 6 and 7)" in docs_text("crar.md")
     )
+
+
+def test_dqn_with_sb3s_encoder_choices_alone_is_its_run_file() -> None:
+    (run,) = diagnosis_runs("minigrid_dqn_sb3_encoder")
+    text = docs_text("results.md")
+    encoder = ("'latent_dim': 512", "'net_arch': [512]", "ReLU", "'input_range': (0.0, 1.0)")
+    assert all(kwarg in run["settings"]["policy_kwargs"] for kwarg in encoder)
+    assert run["settings"]["dqn_q_head"] == "crar" and run["settings"]["dqn_optimizer"] == "crar"
+    assert f"`--output-dir results/minigrid_dqn_sb3_encoder`, seed {run['seed']} from `{run['meta']['commit']}`" in text
+    together = {r["seed"]: r for r in diagnosis_runs("minigrid_dqn_all_sb3")}
+    assert run["seed"] == 6 and not run["final"]["dqn"] and together[6]["final"]["dqn"] > 0
+    goals = run["training"]["episodes_reaching_goal"]
+    assert f"did not learn the task in seed 6 either ({run['final']['dqn']:.3f}, {goals} goal episodes; one seed)" in text
