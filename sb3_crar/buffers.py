@@ -112,10 +112,10 @@ class SuccessReplayBuffer(ReplayBuffer):
         :param env: associated gym VecEnv to normalize the observations/rewards when sampling
         :return: the batch, the successful episodes' transitions last
         """
-        marked = self.successful.copy()
-        if self.optimize_memory_usage and self.full:
-            marked[self.pos] = False  # its next observation is overwritten, as SB3's sample() excludes it
-        positions, envs = np.nonzero(marked)
+        positions, envs = np.nonzero(self.successful)
+        if self.optimize_memory_usage and self.full:  # its next observation is overwritten, as SB3's sample() excludes it
+            kept = positions != self.pos
+            positions, envs = positions[kept], envs[kept]
         n_success = round(self.success_fraction * batch_size) if positions.size else 0
         uniform = super().sample(batch_size - n_success, env=env) if n_success < batch_size else None
         if n_success == 0:
