@@ -31,8 +31,9 @@ NOVELTY = dict(
 
 
 def novelty_model(make_crar: Callable[..., CRAR], **changes: Any) -> CRAR:
-    """A novelty run's model, with ``changes`` to :data:`NOVELTY` (``exploration_kwargs`` merged)."""
-    kwargs = {**NOVELTY, **changes}
+    """A novelty run's model, seed 0 unless ``changes`` name one, with ``changes`` to :data:`NOVELTY`
+    (``exploration_kwargs`` merged)."""
+    kwargs = {"seed": 0, **NOVELTY, **changes}
     kwargs["exploration_kwargs"] = {**NOVELTY["exploration_kwargs"], **changes.get("exploration_kwargs", {})}  # type: ignore[dict-item]
     return make_crar(**kwargs)
 
@@ -102,7 +103,7 @@ def test_the_planner_sees_a_bounded_memory_while_the_buffer_grows(
     # one call per step from the first episode begun at or after learning_starts (every episode explores), never
     # more than 16 + 16 known states
     start = first_episode_start(model, 100)
-    assert 100 < start < 150 and len(planner_calls) == 400 - start
+    assert 100 <= start < 150 and len(planner_calls) == 400 - start
     assert all(16 < call["known"] <= 32 for call in planner_calls)
     assert max(call["known"] for call in planner_calls) == 32  # the episode's part reached its limit
     assert max(call["observed"] for call in planner_calls) == 15  # the moves between its 16 last states
@@ -122,11 +123,13 @@ def test_its_actions_are_taken_in_exploring_episodes_only(
     model = novelty_model(make_crar).learn(300)
     actions = model.replay_buffer.actions[:300, 0, 0]  # type: ignore[union-attr]
     assert (actions[:100] == 0).sum() > 0  # random before learning_starts
-    # the episode running at learning_starts acts as usual to its end: an episode explores from its start or not at all
+    # the episode running at learning_starts acts as usual to its end (none, where an episode begins at learning_starts
+    # itself): an episode explores from its start or not at all
     start = first_episode_start(model, 100)
-    assert start > 100 and (actions[100:start] == 0).all() and (actions[start:] == 1).all()
-    begun = int(model.replay_buffer.dones[start - 1 : 299].sum())  # type: ignore[union-attr]
-    assert model._explorer is not None and model._explorer.episodes_started == begun  # counted from their start
+    assert start >= 100 and (actions[100:start] == 0).all() and (actions[start:] == 1).all()
+    # counted from their start, the one that an end at the last step begins included
+    begun = int(model.replay_buffer.dones[start - 1 : 300].sum())  # type: ignore[union-attr]
+    assert model._explorer is not None and model._explorer.episodes_started == begun
     never = novelty_model(make_crar, exploration_kwargs={"episode_fraction": 0.0}).learn(300)
     assert (never.replay_buffer.actions[100:300, 0, 0] == 0).all()  # type: ignore[union-attr]
 
