@@ -36,11 +36,15 @@ class FrameEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         self.t = 0
-        return self.observation_space.sample(), {}
+        return self._frame(), {}
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         self.t += 1
-        return self.observation_space.sample(), float(self.np_random.normal()), self.t >= 10, False, {}
+        return self._frame(), float(self.np_random.normal()), self.t >= 10, False, {}
+
+    def _frame(self) -> np.ndarray:
+        """A random frame from the env's own generator, so that a seeded env gives the same frames."""
+        return self.np_random.integers(0, 256, self.observation_space.shape, dtype=np.uint8)
 
 
 class TinyMapEncoder(BaseFeaturesExtractor):

@@ -112,6 +112,7 @@ def test_resolve_branching_defaults():
 def test_policy_predict_uses_the_planner(make_crar):
     env = gym.make("CartPole-v1")
     model = make_crar(env=env, planning_depth=2, seed=0)
+    env.observation_space.seed(0)  # SB3's seed reaches the action space and the env, not the observation space
     obs = np.stack([env.observation_space.sample() for _ in range(4)])
     with th.no_grad():
         x = model.policy.encode(th.as_tensor(obs, device=model.device))
