@@ -1529,6 +1529,12 @@ def diagnosis_runs(folder: str, algo: str = "dqn") -> list[dict[str, Any]]:
     return sorted((json.loads(path.read_text()) for path in files), key=lambda run: run["seed"])
 
 
+def written_interval(statistic: dict[str, Any]) -> str:
+    """A summary statistic's mean and 95 % interval as the docs write them: "0.840 [0.696, 0.935]"."""
+    low, high = statistic["mean_ci"]
+    return f"{statistic['mean']:.3f} [{low:.3f}, {high:.3f}]"
+
+
 def seeds_named(runs: list[dict[str, Any]]) -> str:
     """ "seed 0 ", "seeds 0, 1, 2 ": how the docs name a folder's seeds."""
     return ("seed " if len(runs) == 1 else "seeds ") + ", ".join(str(run["seed"]) for run in runs) + " "
@@ -1570,8 +1576,7 @@ def test_the_doorkey_diagnosis_conclusion_is_its_summaries() -> None:
         return [seed for seed, value in zip(algo["seeds"], algo["final_return"]["values"], strict=True) if value > 0]
 
     def final(algo: dict[str, Any]) -> str:
-        low, high = algo["final_return"]["mean_ci"]
-        return f"{algo['final_return']['mean']:.3f} [{low:.3f}, {high:.3f}]"
+        return written_interval(algo["final_return"])
 
     assert (
         f"its greedy policy reaches the goal after 100k steps in {len(learned(together))} of {len(together['seeds'])} "
@@ -1648,35 +1653,51 @@ def test_crar_seed_6_run_again_repeats_its_first_record() -> None:
 
 def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     """What the paragraph after the third check's table says: the option with SB3's encoder choices learned the task
-    in seed 6 (not at planning depth 0), epsilon-greedy CRAR with them in neither seed where DQN with them did, and
-    the success buffer did not make the option learn it."""
+    in every seed (its final return's interval, the seeds at 0.9 or more, above every epsilon-greedy seed and above
+    SB3's DQN's interval), what planning depth 0 scores, and that the success buffer did not make the option learn
+    it."""
     text = docs_text("results.md")
     novelty = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar_novelty")}
     epsilon = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar")}
     success = {run["seed"]: run for run in diagnosis_runs("minigrid_success_replay", "crar_novelty")}
     without = {run["seed"]: run for run in diagnosis_runs("minigrid_random_ties", "crar_novelty")}
     dqn = {run["seed"]: run for run in diagnosis_runs("minigrid_dqn_all_sb3")}
-    learned = novelty[6]
-    goals = learned["training"]["episodes_reaching_goal"]
+    summary = load(CRAR_SB3_ENCODER)["algos"]["crar_novelty"]
+    finals = {seed: run["final"]["crar_novelty"] for seed, run in novelty.items()}
+    assert summary["seeds"] == sorted(novelty) and all(final > 0 for final in finals.values())
+    named = ", ".join(map(str, sorted(novelty)))
+    interval = written_interval(summary["final_return"])
+    with_epsilon = written_interval(summary["final_return_epsilon"])
     assert (
-        f"final return {learned['final']['crar_novelty']:.3f} ({learned['final_epsilon']['crar_novelty']:.3f} with "
-        f"epsilon 0.05), and its training episodes reached the goal {goals} times, against "
-        f"{epsilon[6]['training']['episodes_reaching_goal']} for epsilon-greedy CRAR with the same encoder and seed "
-        "(one seed each)" in text
+        f"the option's greedy policy reaches the goal after 100k steps in each of its {len(novelty)} seeds ({named}): "
+        f"final return {interval} (mean [95 % CI]), {with_epsilon} with epsilon 0.05" in text
     )
-    assert learned["final"]["crar_novelty"] > 0 and learned["final_by_depth"] == {"0": 0.0}
-    assert "Its greedy Q policy without the model (`--final-depths 0`, planning depth 0) scores 0.000" in text
-    assert sorted(epsilon) == [6, 7] and not any(run["final"]["crar"] for run in epsilon.values())
-    assert epsilon[6]["final_by_depth"] == {"0": 0.0}
-    assert all(dqn[seed]["final"]["dqn"] > 0 for seed in (6, 7))
-    assert f"DQN with all of SB3's choices did ({dqn[6]['final']['dqn']:.3f}, {dqn[7]['final']['dqn']:.3f})" in text
+    solved = [seed for seed, final in sorted(finals.items()) if final >= 0.9]
+    assert f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(novelty)} (seed {solved[0]})" in text
+    goals = sorted(run["training"]["episodes_reaching_goal"] for run in novelty.values())
+    against = " and ".join(str(epsilon[seed]["training"]["episodes_reaching_goal"]) for seed in sorted(epsilon))
+    assert f"reached the goal {goals[0]} to {goals[-1]} times per seed, against {against} for" in text
+    assert not any(run["final"]["crar"] for run in epsilon.values())
+    assert min(finals.values()) > max(run["final"]["crar"] for run in epsilon.values())
+    seeds = f"({len(novelty)} against {len(epsilon)} seeds)"
+    assert f"every seed of the option scored above every seed of epsilon-greedy CRAR {seeds}" in text
+    assert all(dqn[seed]["final"]["dqn"] > 0 for seed in epsilon)
+    learned = ", ".join(f"{dqn[seed]['final']['dqn']:.3f}" for seed in sorted(epsilon))
+    assert f"DQN with all of SB3's choices did learn those two seeds ({learned})" in text
+    sb3 = load("results/minigrid_dqn_sb3/DoorKey-5x5/summary.json")["algos"]["dqn_sb3"]["final_return"]
+    assert summary["final_return"]["mean_ci"][0] > sb3["mean_ci"][1]
+    assert f"SB3's own DQN over {sb3['n']} seeds ({written_interval(sb3)}, the table above)" in text
+    depth0 = ", ".join(f"{novelty[seed]['final_by_depth']['0']:.3f}" for seed in sorted(novelty))
+    assert f"the option's runs score {depth0} (seeds {named})" in text
+    assert novelty[6]["final_by_depth"] == {"0": 0.0} and epsilon[6]["final_by_depth"] == {"0": 0.0}
     assert sorted(success) == [0, 1] and not any(run["final"]["crar_novelty"] for run in success.values())
     found, before = ([runs[seed]["training"]["episodes_reaching_goal"] for seed in (0, 1)] for runs in (success, without))
     assert (
         f"did not make the option learn the task in seeds 0 and 1 ({found[0]} and {found[1]} goal episodes, against "
         f"{before[0]} and {before[1]} without)" in text
     )
-    assert f"the seed 6 run trained for {learned['speed']['train_seconds']:.0f} s beside another run" in text
+    seconds = sorted(run["speed"]["train_seconds"] for run in novelty.values())
+    assert f"(a run trains for {seconds[0]:.0f} to {seconds[-1]:.0f} s beside another)" in text
 
 
 def test_the_rerun_of_exploration_100k_seed_0_is_described_by_its_files() -> None:
@@ -1705,9 +1726,12 @@ def test_the_crar_page_says_what_the_third_doorkey_check_found() -> None:
     novelty = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar_novelty")}
     epsilon = diagnosis_runs("minigrid_crar_sb3_encoder", "crar")
     assert [run["seed"] for run in epsilon] == [6, 7] and not any(run["final"]["crar"] for run in epsilon)
+    summary = load(CRAR_SB3_ENCODER)["algos"]["crar_novelty"]
+    assert summary["seeds"] == sorted(novelty) and all(run["final"]["crar_novelty"] > 0 for run in novelty.values())
     assert (
-        f"the option's greedy policy reached the goal in seed 6 (final return {novelty[6]['final']['crar_novelty']:.3f}, "
-        "one seed), where epsilon-greedy CRAR with them did not (seeds 6 and 7)" in docs_text("crar.md")
+        f"the option's greedy policy reached the goal in each of {len(novelty)} seeds (final return "
+        f"{written_interval(summary['final_return'])}), where epsilon-greedy CRAR with them did not (seeds 6 and 7)"
+        in docs_text("crar.md")
     )
 
 
