@@ -245,6 +245,8 @@ DOORKEY_DIAGNOSIS = (
 #: The third check on DoorKey-5x5 (issue 30): CRAR with SB3's DQN's encoder choices, and the option with the
 #: successful episodes replayed more often; (label, algo, summary) per row of the docs table.
 CRAR_SB3_ENCODER = "results/minigrid_crar_sb3_encoder/DoorKey-5x5/summary.json"
+#: SB3's own DQN on DoorKey-5x5 (its 10 seeds), the README's baseline for the option with SB3's encoder choices.
+DQN_SB3 = "results/minigrid_dqn_sb3/DoorKey-5x5/summary.json"
 SUCCESS_REPLAY = "results/minigrid_success_replay/DoorKey-5x5/summary.json"
 CRAR_CHECKS = (
     ("epsilon-greedy, SB3's DQN's encoder choices, 512 features", "crar", CRAR_SB3_ENCODER),
@@ -648,6 +650,22 @@ README_ROWS: dict[str, Row] = {
         statistic="mean",
         # the zoo's published number (its benchmark table), no file of this project
         allowed=("the zoo publishes 0.96", "ε = 0.05"),
+    ),
+    "Beyond the paper: DoorKey-5x5 with SB3's DQN's encoder choices": Row(
+        ours=(
+            minigrid(CRAR_SB3_ENCODER, "crar_novelty"),
+            mean(CRAR_SB3_ENCODER, "algos/crar_novelty/final_return_epsilon", template="with ε = 0.05 {}"),
+            minigrid(CRAR_SB3_ENCODER, "crar", "vs epsilon-greedy CRAR {}"),
+            minigrid(DQN_SB3, "dqn_sb3", "SB3's DQN {}"),
+        ),
+        seeds=(
+            (CRAR_SB3_ENCODER, "algos/crar_novelty/seeds"),
+            (CRAR_SB3_ENCODER, "algos/crar/seeds"),
+            (DQN_SB3, "algos/dqn_sb3/seeds"),
+        ),
+        length=Length((Num(CRAR_SB3_ENCODER, "timesteps", "k"),), None),
+        statistic="mean",
+        allowed=("ε = 0.05",),
     ),
     "Beyond the paper: MiniGrid KeyCorridorS3R1": Row(
         ours=(
