@@ -297,6 +297,14 @@ def minigrid_solved() -> str:
     return f"solved in {solved[0]} and {solved[1]} seeds of {seeds.pop()}"
 
 
+def goal_reached_in(file: str, algos: tuple[str, ...]) -> str:
+    """ "reaches the goal in <a> / <b> / ... of <n> / <m> / ... seeds": per algorithm of ``file``, the seeds whose final
+    (deterministic) return is above 0."""
+    finals = [load(file)["algos"][algo]["final_return"]["values"] for algo in algos]
+    reached = " / ".join(str(sum(value > 0 for value in values)) for values in finals)
+    return f"reaches the goal in {reached} of {' / '.join(str(len(values)) for values in finals)} seeds"
+
+
 #: The agents of the DoorKey-5x5 comparison, CRAR with novelty exploration first.
 DOORKEY_ALGOS = ("crar_novelty", "crar", "dqn", "ppo_zoo")
 #: The agents with KeyCorridorS3R1 runs.
@@ -657,6 +665,11 @@ README_ROWS: dict[str, Row] = {
             mean(CRAR_SB3_ENCODER, "algos/crar_novelty/final_return_epsilon", template="with ε = 0.05 {}"),
             minigrid(CRAR_SB3_ENCODER, "crar", "vs epsilon-greedy CRAR {}"),
             minigrid(DQN_SB3, "dqn_sb3", "SB3's DQN {}"),
+            Derived(
+                f"{CRAR_SB3_ENCODER}: algos/crar_novelty/final_return/values",
+                lambda: goal_reached_in(CRAR_SB3_ENCODER, ("crar_novelty",)),
+            ),
+            Derived(f"{DQN_SB3}: algos/dqn_sb3/final_return/values", lambda: goal_reached_in(DQN_SB3, ("dqn_sb3",))),
         ),
         seeds=(
             (CRAR_SB3_ENCODER, "algos/crar_novelty/seeds"),
@@ -665,7 +678,7 @@ README_ROWS: dict[str, Row] = {
         ),
         length=Length((Num(CRAR_SB3_ENCODER, "timesteps", "k"),), None),
         statistic="mean",
-        allowed=("ε = 0.05",),
+        allowed=("ε = 0.05", "SB3's DQN"),
     ),
     "Beyond the paper: MiniGrid KeyCorridorS3R1": Row(
         ours=(
@@ -1670,10 +1683,10 @@ def test_crar_seed_6_run_again_repeats_its_first_record() -> None:
 
 
 def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
-    """What the paragraph after the third check's table says: the option with SB3's encoder choices learned the task
-    in every seed (its final return's interval, the seeds at 0.9 or more, above every epsilon-greedy seed and above
-    SB3's DQN's interval), what planning depth 0 scores, and that the success buffer did not make the option learn
-    it."""
+    """What the paragraph after the third check's table says: in which seeds the option with SB3's encoder choices
+    learned the task (its final return's interval, the seeds at 0.9 or more), epsilon-greedy CRAR with them in none,
+    the option against SB3's DQN's interval, what planning depth 0 scores, and that the success buffer did not make
+    the option learn it."""
     text = docs_text("results.md")
     novelty = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar_novelty")}
     epsilon = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar")}
@@ -1681,33 +1694,47 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     without = {run["seed"]: run for run in diagnosis_runs("minigrid_random_ties", "crar_novelty")}
     dqn = {run["seed"]: run for run in diagnosis_runs("minigrid_dqn_all_sb3")}
     summary = load(CRAR_SB3_ENCODER)["algos"]["crar_novelty"]
-    finals = {seed: run["final"]["crar_novelty"] for seed, run in novelty.items()}
-    assert summary["seeds"] == sorted(novelty) and all(final > 0 for final in finals.values())
-    named = ", ".join(map(str, sorted(novelty)))
-    interval = written_interval(summary["final_return"])
-    with_epsilon = written_interval(summary["final_return_epsilon"])
+    assert summary["seeds"] == sorted(novelty)
+
+    def listed(seeds: list[int]) -> str:
+        return ", ".join(map(str, seeds))
+
+    finals = {seed: novelty[seed]["final"]["crar_novelty"] for seed in sorted(novelty)}
+    learned, failed = [seed for seed in finals if finals[seed] > 0], [seed for seed in finals if not finals[seed]]
+    (failed_seed,) = failed
     assert (
-        f"the option's greedy policy reaches the goal after 100k steps in each of its {len(novelty)} seeds ({named}): "
-        f"final return {interval} (mean [95 % CI]), {with_epsilon} with epsilon 0.05" in text
+        f"the option's greedy policy reaches the goal after 100k steps in {len(learned)} of its {len(finals)} seeds "
+        f"({listed(learned)}; in seed {failed_seed} it scores 0.000): final return "
+        f"{written_interval(summary['final_return'])} (mean [95 % CI]), "
+        f"{written_interval(summary['final_return_epsilon'])} with epsilon 0.05" in text
     )
-    solved = [seed for seed, final in sorted(finals.items()) if final >= 0.9]
-    assert f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(novelty)} (seed {solved[0]})" in text
+    solved = [seed for seed in finals if finals[seed] >= 0.9]
+    assert f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(finals)} (seed {listed(solved)})" in text
     goals = sorted(run["training"]["episodes_reaching_goal"] for run in novelty.values())
-    against = " and ".join(str(epsilon[seed]["training"]["episodes_reaching_goal"]) for seed in sorted(epsilon))
-    assert f"reached the goal {goals[0]} to {goals[-1]} times per seed, against {against} for" in text
+    assert f"Their training episodes reached the goal {goals[0]} to {goals[-1]} times per seed." in text
     assert not any(run["final"]["crar"] for run in epsilon.values())
-    assert min(finals.values()) > max(run["final"]["crar"] for run in epsilon.values())
-    seeds = f"({len(novelty)} against {len(epsilon)} seeds)"
-    assert f"every seed of the option scored above every seed of epsilon-greedy CRAR {seeds}" in text
+    counts = " and ".join(str(epsilon[seed]["training"]["episodes_reaching_goal"]) for seed in sorted(epsilon))
+    assert (
+        f"Epsilon-greedy CRAR with the same encoder learns the task in none of its {len(epsilon)} seeds "
+        f"({listed(sorted(epsilon))}; {counts} goal episodes)" in text
+    )
     assert all(dqn[seed]["final"]["dqn"] > 0 for seed in epsilon)
-    learned = ", ".join(f"{dqn[seed]['final']['dqn']:.3f}" for seed in sorted(epsilon))
-    assert f"DQN with all of SB3's choices did learn those two seeds ({learned})" in text
-    sb3 = load("results/minigrid_dqn_sb3/DoorKey-5x5/summary.json")["algos"]["dqn_sb3"]["final_return"]
-    assert summary["final_return"]["mean_ci"][0] > sb3["mean_ci"][1]
-    assert f"SB3's own DQN over {sb3['n']} seeds ({written_interval(sb3)}, the table above)" in text
-    depth0 = ", ".join(f"{novelty[seed]['final_by_depth']['0']:.3f}" for seed in sorted(novelty))
-    assert f"the option's runs score {depth0} (seeds {named})" in text
-    assert novelty[6]["final_by_depth"] == {"0": 0.0} and epsilon[6]["final_by_depth"] == {"0": 0.0}
+    dqn_finals = ", ".join(f"{dqn[seed]['final']['dqn']:.3f}" for seed in sorted(epsilon))
+    assert f"though DQN with all of SB3's choices learned both ({dqn_finals})" in text
+    common = sorted(set(novelty) & set(epsilon))
+    above = sum(finals[seed] > epsilon[seed]["final"]["crar"] for seed in common)
+    assert f"in the seeds both ran ({listed(common)}), the option scored above it in {above} of {len(common)}" in text
+    sb3 = load(DQN_SB3)["algos"]["dqn_sb3"]["final_return"]
+    (low, high), (sb3_low, sb3_high) = summary["final_return"]["mean_ci"], sb3["mean_ci"]
+    assert low <= sb3_high and sb3_low <= high  # the intervals overlap
+    assert f"The option's interval overlaps that of SB3's own DQN over {sb3['n']} seeds ({written_interval(sb3)}" in text
+    depth0 = {seed: novelty[seed]["final_by_depth"]["0"] for seed in finals}
+    scores = ", ".join(f"{value:.3f}" for value in depth0.values())
+    assert f"the option's runs score {scores} (seeds {listed(list(depth0))})" in text
+    assert depth0[6] == 0.0 and finals[6] > 0 and "in seed 6 what reaches the goal is CRAR's depth-1 plan" in text
+    high_q = [seed for seed, value in depth0.items() if value >= 0.9]
+    assert f"while in seeds {' and '.join(map(str, high_q))} the greedy Q policy alone scores at least 0.9" in text
+    assert epsilon[6]["final_by_depth"] == {"0": 0.0}
     assert sorted(success) == [0, 1] and not any(run["final"]["crar_novelty"] for run in success.values())
     found, before = ([runs[seed]["training"]["episodes_reaching_goal"] for seed in (0, 1)] for runs in (success, without))
     assert (
@@ -1745,9 +1772,10 @@ def test_the_crar_page_says_what_the_third_doorkey_check_found() -> None:
     epsilon = diagnosis_runs("minigrid_crar_sb3_encoder", "crar")
     assert [run["seed"] for run in epsilon] == [6, 7] and not any(run["final"]["crar"] for run in epsilon)
     summary = load(CRAR_SB3_ENCODER)["algos"]["crar_novelty"]
-    assert summary["seeds"] == sorted(novelty) and all(run["final"]["crar_novelty"] > 0 for run in novelty.values())
+    assert summary["seeds"] == sorted(novelty)
+    learned = sum(run["final"]["crar_novelty"] > 0 for run in novelty.values())
     assert (
-        f"the option's greedy policy reached the goal in each of {len(novelty)} seeds (final return "
+        f"the option's greedy policy reached the goal in {learned} of {len(novelty)} seeds (final return "
         f"{written_interval(summary['final_return'])}), where epsilon-greedy CRAR with them did not (seeds 6 and 7)"
         in docs_text("crar.md")
     )
