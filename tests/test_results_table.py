@@ -1655,9 +1655,10 @@ def test_the_third_doorkey_check_in_the_docs_is_its_run_files() -> None:
     assert all(run["settings"]["success_fraction"] == 0.25 for run in success)
     assert all("'latent_dim': 8" in run["settings"]["policy_kwargs"] for run in success)
     by_seed = {run["seed"]: run for run in epsilon}
-    assert by_seed[7]["meta"]["commit"] == "ac4524c" and by_seed[6]["meta"]["commit"] == "190153d"
-    assert by_seed[6]["meta"]["argv"][-2:] == ["--final-depths", "0"]
-    assert "seed 7 from `ac4524c`, seed 6 from `190153d` with `--final-depths 0`" in text
+    later = [seed for seed in sorted(by_seed) if seed != 7]
+    assert by_seed[7]["meta"]["commit"] == "ac4524c" and {by_seed[seed]["meta"]["commit"] for seed in later} == {"190153d"}
+    assert all(by_seed[seed]["meta"]["argv"][-2:] == ["--final-depths", "0"] for seed in later)
+    assert f"seed 7 from `ac4524c`, seeds {', '.join(map(str, later))} from `190153d` with `--final-depths 0`" in text
     (commit,) = {run["meta"]["commit"] for run in novelty}
     assert f"`--algo crar_novelty`, {seeds_named(novelty)}from `{commit}`" in text
     first, second = success
@@ -1679,7 +1680,7 @@ def test_crar_seed_6_run_again_repeats_its_first_record() -> None:
     first, again = json.loads(shown.stdout), load(path)
     assert first["meta"]["commit"] == "ac4524c" and "final_by_depth" not in first
     assert but_the_times(first) == {key: value for key, value in but_the_times(again).items() if key != "final_by_depth"}
-    assert "its run from `ac4524c`, committed in `6b0992c`, gave the same record but the times" in docs_text("results.md")
+    assert "seed 6's run from `ac4524c`, committed in `6b0992c`, gave the same record but the times" in docs_text("results.md")
 
 
 def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
@@ -1711,19 +1712,27 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     solved = [seed for seed in finals if finals[seed] >= 0.9]
     assert f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(finals)} (seed {listed(solved)})" in text
     goals = sorted(run["training"]["episodes_reaching_goal"] for run in novelty.values())
-    assert f"Their training episodes reached the goal {goals[0]} to {goals[-1]} times per seed." in text
+    assert f"Their training episodes reached the goal {goals[0]} to {goals[-1]} times per seed" in text
+    first = [min(e["timesteps"] for e in novelty[seed]["history"] if e["crar_novelty"] > 0) for seed in learned]
+    assert all(not any(e["crar_novelty"] for e in novelty[seed]["history"]) for seed in failed)
+    assert f"first reached it at {min(first) // 1000}k to {max(first) // 1000}k steps" in text
     assert not any(run["final"]["crar"] for run in epsilon.values())
-    counts = " and ".join(str(epsilon[seed]["training"]["episodes_reaching_goal"]) for seed in sorted(epsilon))
+    counts = sorted(run["training"]["episodes_reaching_goal"] for run in epsilon.values())
     assert (
         f"Epsilon-greedy CRAR with the same encoder learns the task in none of its {len(epsilon)} seeds "
-        f"({listed(sorted(epsilon))}; {counts} goal episodes)" in text
+        f"({listed(sorted(epsilon))}; {counts[0]} to {counts[-1]} goal episodes)" in text
     )
-    assert all(dqn[seed]["final"]["dqn"] > 0 for seed in epsilon)
-    dqn_finals = ", ".join(f"{dqn[seed]['final']['dqn']:.3f}" for seed in sorted(epsilon))
-    assert f"though DQN with all of SB3's choices learned both ({dqn_finals})" in text
+    learned_by_dqn = [seed for seed in sorted(epsilon) if dqn[seed]["final"]["dqn"] > 0]
+    dqn_finals = ", ".join(f"{dqn[seed]['final']['dqn']:.3f}" for seed in learned_by_dqn)
+    assert (
+        f"though DQN with all of SB3's choices learned seeds {' and '.join(map(str, learned_by_dqn))} ({dqn_finals})" in text
+    )
     common = sorted(set(novelty) & set(epsilon))
     above = sum(finals[seed] > epsilon[seed]["final"]["crar"] for seed in common)
     assert f"in the seeds both ran ({listed(common)}), the option scored above it in {above} of {len(common)}" in text
+    crar = load(CRAR_SB3_ENCODER)["algos"]["crar"]["final_return"]
+    assert summary["final_return"]["mean_ci"][0] > crar["mean_ci"][1]
+    assert f"the two intervals of the final return separate ({written_interval(crar)} for epsilon-greedy CRAR)" in text
     sb3 = load(DQN_SB3)["algos"]["dqn_sb3"]["final_return"]
     (low, high), (sb3_low, sb3_high) = summary["final_return"]["mean_ci"], sb3["mean_ci"]
     assert low <= sb3_high and sb3_low <= high  # the intervals overlap
@@ -1770,14 +1779,14 @@ def test_the_rerun_of_exploration_100k_seed_0_is_described_by_its_files() -> Non
 def test_the_crar_page_says_what_the_third_doorkey_check_found() -> None:
     novelty = {run["seed"]: run for run in diagnosis_runs("minigrid_crar_sb3_encoder", "crar_novelty")}
     epsilon = diagnosis_runs("minigrid_crar_sb3_encoder", "crar")
-    assert [run["seed"] for run in epsilon] == [6, 7] and not any(run["final"]["crar"] for run in epsilon)
+    assert not any(run["final"]["crar"] for run in epsilon)
     summary = load(CRAR_SB3_ENCODER)["algos"]["crar_novelty"]
     assert summary["seeds"] == sorted(novelty)
     learned = sum(run["final"]["crar_novelty"] > 0 for run in novelty.values())
     assert (
         f"the option's greedy policy reached the goal in {learned} of {len(novelty)} seeds (final return "
-        f"{written_interval(summary['final_return'])}), where epsilon-greedy CRAR with them did not (seeds 6 and 7)"
-        in docs_text("crar.md")
+        f"{written_interval(summary['final_return'])}), where epsilon-greedy CRAR with them reached it in none of "
+        f"{len(epsilon)}" in docs_text("crar.md")
     )
 
 
