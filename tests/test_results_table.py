@@ -1702,10 +1702,10 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
 
     finals = {seed: novelty[seed]["final"]["crar_novelty"] for seed in sorted(novelty)}
     learned, failed = [seed for seed in finals if finals[seed] > 0], [seed for seed in finals if not finals[seed]]
-    (failed_seed,) = failed
     assert (
         f"the option's greedy policy reaches the goal after 100k steps in {len(learned)} of its {len(finals)} seeds "
-        f"({listed(learned)}; in seed {failed_seed} it scores 0.000): final return "
+        f"({listed(learned)}; in {seeds_named([novelty[seed] for seed in failed])}"
+        f"it score{'s' if len(failed) == 1 else ''} 0.000): final return "
         f"{written_interval(summary['final_return'])} (mean [95 % CI]), "
         f"{written_interval(summary['final_return_epsilon'])} with epsilon 0.05" in text
     )
@@ -1742,7 +1742,10 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     assert f"the option's runs score {scores} (seeds {listed(list(depth0))})" in text
     assert depth0[6] == 0.0 and finals[6] > 0 and "in seed 6 what reaches the goal is CRAR's depth-1 plan" in text
     high_q = [seed for seed, value in depth0.items() if value >= 0.9]
-    assert f"while in seeds {' and '.join(map(str, high_q))} the greedy Q policy alone scores at least 0.9" in text
+    assert (
+        f"while in seeds {', '.join(map(str, high_q[:-1]))} and {high_q[-1]} the greedy Q policy alone scores at least 0.9"
+        in text
+    )
     assert epsilon[6]["final_by_depth"] == {"0": 0.0}
     assert sorted(success) == [0, 1] and not any(run["final"]["crar_novelty"] for run in success.values())
     found, before = ([runs[seed]["training"]["episodes_reaching_goal"] for seed in (0, 1)] for runs in (success, without))
