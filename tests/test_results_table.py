@@ -1705,7 +1705,7 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     assert (
         f"the option's greedy policy reaches the goal after 100k steps in {len(learned)} of its {len(finals)} seeds "
         f"({listed(learned)}; in {seeds_named([novelty[seed] for seed in failed])}"
-        f"it score{'s' if len(failed) == 1 else ''} 0.000): final return "
+        "it scores 0.000): final return "
         f"{written_interval(summary['final_return'])} (mean [95 % CI]), "
         f"{written_interval(summary['final_return_epsilon'])} with epsilon 0.05" in text
     )
@@ -1713,9 +1713,14 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     assert f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(finals)} (seed {listed(solved)})" in text
     goals = sorted(run["training"]["episodes_reaching_goal"] for run in novelty.values())
     assert f"Their training episodes reached the goal {goals[0]} to {goals[-1]} times per seed" in text
-    first = [min(e["timesteps"] for e in novelty[seed]["history"] if e["crar_novelty"] > 0) for seed in learned]
-    assert all(not any(e["crar_novelty"] for e in novelty[seed]["history"]) for seed in failed)
-    assert f"first reached it at {min(first) // 1000}k to {max(first) // 1000}k steps" in text
+    first = {
+        seed: min((e["timesteps"] for e in novelty[seed]["history"] if e["crar_novelty"] > 0), default=None) for seed in finals
+    }
+    reached = [steps for steps in first.values() if steps is not None]
+    never = [novelty[seed] for seed, steps in first.items() if steps is None]
+    assert (
+        f"first reached it at {min(reached) // 1000}k to {max(reached) // 1000}k steps (in {seeds_named(never)}never)" in text
+    )
     assert not any(run["final"]["crar"] for run in epsilon.values())
     counts = sorted(run["training"]["episodes_reaching_goal"] for run in epsilon.values())
     assert (
@@ -1745,6 +1750,11 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     assert (
         f"while in seeds {', '.join(map(str, high_q[:-1]))} and {high_q[-1]} the greedy Q policy alone scores at least 0.9"
         in text
+    )
+    reverse = [seed for seed in failed if depth0[seed] > 0]
+    assert (
+        f"In {seeds_named([novelty[seed] for seed in reverse])}it is the reverse: the plan scores 0.000 where the "
+        f"greedy Q policy scores {', '.join(f'{depth0[seed]:.3f}' for seed in reverse)}" in text
     )
     assert epsilon[6]["final_by_depth"] == {"0": 0.0}
     assert sorted(success) == [0, 1] and not any(run["final"]["crar_novelty"] for run in success.values())
