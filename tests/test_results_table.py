@@ -1560,12 +1560,6 @@ def diagnosis_runs(folder: str, algo: str = "dqn") -> list[dict[str, Any]]:
     return sorted((json.loads(path.read_text()) for path in files), key=lambda run: run["seed"])
 
 
-def written_interval(statistic: dict[str, Any]) -> str:
-    """A summary statistic's mean and 95 % interval as the docs write them: "0.840 [0.696, 0.935]"."""
-    low, high = statistic["mean_ci"]
-    return f"{statistic['mean']:.3f} [{low:.3f}, {high:.3f}]"
-
-
 def seeds_named(runs: list[dict[str, Any]]) -> str:
     """ "seed 0 ", "seeds 0, 1, 2 ": how the docs name a folder's seeds."""
     return ("seed " if len(runs) == 1 else "seeds ") + ", ".join(str(run["seed"]) for run in runs) + " "
@@ -1606,13 +1600,11 @@ def test_the_doorkey_diagnosis_conclusion_is_its_summaries() -> None:
     def learned(algo: dict[str, Any]) -> list[int]:
         return [seed for seed, value in zip(algo["seeds"], algo["final_return"]["values"], strict=True) if value > 0]
 
-    def final(algo: dict[str, Any]) -> str:
-        return written_interval(algo["final_return"])
-
     assert (
         f"its greedy policy reaches the goal after 100k steps in {len(learned(together))} of {len(together['seeds'])} "
         f"seeds, that of SB3's DQN itself in {len(learned(sb3))} of {len(sb3['seeds'])}: final returns "
-        f"{final(together)} against {final(sb3)}" in text
+        f"{minigrid('results/minigrid_dqn_all_sb3/DoorKey-5x5/summary.json', 'dqn').text()} against "
+        f"{minigrid(DQN_SB3, 'dqn_sb3').text()}" in text
     )
     overlap = together["final_return"]["mean_ci"][1] >= sb3["final_return"]["mean_ci"][0]
     assert overlap and "the intervals overlap, so these runs do not show that the two encoders differ" in text
@@ -1706,8 +1698,8 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
         f"the option's greedy policy reaches the goal after 100k steps in {len(learned)} of its {len(finals)} seeds "
         f"({listed(learned)}; in {seeds_named([novelty[seed] for seed in failed])}"
         "it scores 0.000): final return "
-        f"{written_interval(summary['final_return'])} (mean [95 % CI]), "
-        f"{written_interval(summary['final_return_epsilon'])} with epsilon 0.05" in text
+        f"{minigrid(CRAR_SB3_ENCODER, 'crar_novelty').text()} (mean [95 % CI]), "
+        f"{mean(CRAR_SB3_ENCODER, 'algos/crar_novelty/final_return_epsilon').text()} with epsilon 0.05" in text
     )
     solved = [seed for seed in finals if finals[seed] >= 0.9]
     assert f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(finals)} (seed {listed(solved)})" in text
@@ -1737,11 +1729,17 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     assert f"in the seeds both ran ({listed(common)}), the option scored above it in {above} of {len(common)}" in text
     crar = load(CRAR_SB3_ENCODER)["algos"]["crar"]["final_return"]
     assert summary["final_return"]["mean_ci"][0] > crar["mean_ci"][1]
-    assert f"the two intervals of the final return separate ({written_interval(crar)} for epsilon-greedy CRAR)" in text
+    assert (
+        f"the two intervals of the final return separate ({minigrid(CRAR_SB3_ENCODER, 'crar').text()} for epsilon-greedy CRAR)"
+        in text
+    )
     sb3 = load(DQN_SB3)["algos"]["dqn_sb3"]["final_return"]
     (low, high), (sb3_low, sb3_high) = summary["final_return"]["mean_ci"], sb3["mean_ci"]
     assert low <= sb3_high and sb3_low <= high  # the intervals overlap
-    assert f"The option's interval overlaps that of SB3's own DQN over {sb3['n']} seeds ({written_interval(sb3)}" in text
+    assert (
+        f"The option's interval overlaps that of SB3's own DQN over {sb3['n']} seeds ({minigrid(DQN_SB3, 'dqn_sb3').text()}"
+        in text
+    )
     depth0 = {seed: novelty[seed]["final_by_depth"]["0"] for seed in finals}
     scores = ", ".join(f"{value:.3f}" for value in depth0.values())
     assert f"the option's runs score {scores} (seeds {listed(list(depth0))})" in text
@@ -1798,7 +1796,7 @@ def test_the_crar_page_says_what_the_third_doorkey_check_found() -> None:
     learned = sum(run["final"]["crar_novelty"] > 0 for run in novelty.values())
     assert (
         f"the option's greedy policy reached the goal in {learned} of {len(novelty)} seeds (final return "
-        f"{written_interval(summary['final_return'])}), where epsilon-greedy CRAR with them reached it in none of "
+        f"{minigrid(CRAR_SB3_ENCODER, 'crar_novelty').text()}), where epsilon-greedy CRAR with them reached it in none of "
         f"{len(epsilon)}" in docs_text("crar.md")
     )
 
