@@ -1701,10 +1701,19 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
         f"{minigrid(CRAR_SB3_ENCODER, 'crar_novelty').text()} (mean [95 % CI]), "
         f"{mean(CRAR_SB3_ENCODER, 'algos/crar_novelty/final_return_epsilon').text()} with epsilon 0.05" in text
     )
-    solved = [seed for seed in finals if finals[seed] >= 0.9]
-    assert f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(finals)} (seed {listed(solved)})" in text
+    solved = [novelty[seed] for seed in finals if finals[seed] >= 0.9]
+    bar = f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(finals)} ({seeds_named(solved)[:-1]})"
+    assert bar in text
     goals = sorted(run["training"]["episodes_reaching_goal"] for run in novelty.values())
     assert f"Their training episodes reached the goal {goals[0]} to {goals[-1]} times per seed" in text
+    # the seeds that learn are those with the most goal episodes: every failed seed below every learned one
+    goal_episodes = {seed: novelty[seed]["training"]["episodes_reaching_goal"] for seed in finals}
+    most_failed, fewest_learned = max(goal_episodes[seed] for seed in failed), min(goal_episodes[seed] for seed in learned)
+    assert most_failed < fewest_learned
+    assert (
+        f"at most {most_failed} times in the {len(failed)} seeds that do not, {fewest_learned} times or more in the "
+        f"{len(learned)} that do" in text
+    )
     first = {
         seed: min((e["timesteps"] for e in novelty[seed]["history"] if e["crar_novelty"] > 0), default=None) for seed in finals
     }
@@ -1754,7 +1763,13 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
         f"In {seeds_named([novelty[seed] for seed in reverse])}it is the reverse: the plan scores 0.000 where the "
         f"greedy Q policy scores {', '.join(f'{depth0[seed]:.3f}' for seed in reverse)}" in text
     )
-    assert epsilon[6]["final_by_depth"] == {"0": 0.0}
+    scored = [seed for seed in sorted(epsilon) if "final_by_depth" in epsilon[seed]]
+    assert all(epsilon[seed]["final_by_depth"] == {"0": 0.0} for seed in scored)
+    unscored = [epsilon[seed] for seed in sorted(epsilon) if seed not in scored]
+    assert (
+        "Epsilon-greedy CRAR scores 0.000 at planning depth 0 too, in each of its seeds that scored it "
+        f"(all but {seeds_named(unscored)[:-1]})" in text
+    )
     assert sorted(success) == [0, 1] and not any(run["final"]["crar_novelty"] for run in success.values())
     found, before = ([runs[seed]["training"]["episodes_reaching_goal"] for seed in (0, 1)] for runs in (success, without))
     assert (
@@ -1762,7 +1777,7 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
         f"{before[0]} and {before[1]} without)" in text
     )
     seconds = sorted(run["speed"]["train_seconds"] for run in novelty.values())
-    assert f"(a run trains for {seconds[0]:.0f} to {seconds[-1]:.0f} s beside another)" in text
+    assert f"at 100k a run trains for {seconds[0]:.0f} to {seconds[-1]:.0f} s beside another" in text
 
 
 def test_the_rerun_of_exploration_100k_seed_0_is_described_by_its_files() -> None:
