@@ -1560,9 +1560,19 @@ def diagnosis_runs(folder: str, algo: str = "dqn") -> list[dict[str, Any]]:
     return sorted((json.loads(path.read_text()) for path in files), key=lambda run: run["seed"])
 
 
+def listed(seeds: list[int]) -> str:
+    """ "0, 1, 2": seeds as the docs list them."""
+    return ", ".join(map(str, seeds))
+
+
+def named(seeds: list[int]) -> str:
+    """ "seed 0", "seeds 0, 1, 2": seeds as the docs name them."""
+    return ("seed " if len(seeds) == 1 else "seeds ") + listed(seeds)
+
+
 def seeds_named(runs: list[dict[str, Any]]) -> str:
     """ "seed 0 ", "seeds 0, 1, 2 ": how the docs name a folder's seeds."""
-    return ("seed " if len(runs) == 1 else "seeds ") + ", ".join(str(run["seed"]) for run in runs) + " "
+    return named([run["seed"] for run in runs]) + " "
 
 
 def test_the_doorkey_diagnosis_in_the_docs_is_its_run_files() -> None:
@@ -1609,7 +1619,7 @@ def test_the_doorkey_diagnosis_conclusion_is_its_summaries() -> None:
     overlap = together["final_return"]["mean_ci"][1] >= sb3["final_return"]["mean_ci"][0]
     assert overlap and "the intervals overlap, so these runs do not show that the two encoders differ" in text
     both = sorted(set(learned(together)) & set(learned(sb3)))
-    assert both and f"Both learn it in seed{'s' if len(both) > 1 else ''} {', '.join(map(str, both))}" in text
+    assert both and f"Both learn it in {named(both)}" in text
     goals = goals_reached(sb3)
     solved = [goal for goal, value in zip(goals, sb3["final_return"]["values"], strict=True) if value > 0]
     failed = [goal for goal, value in zip(goals, sb3["final_return"]["values"], strict=True) if not value]
@@ -1650,7 +1660,7 @@ def test_the_third_doorkey_check_in_the_docs_is_its_run_files() -> None:
     later = [seed for seed in sorted(by_seed) if seed != 7]
     assert by_seed[7]["meta"]["commit"] == "ac4524c" and {by_seed[seed]["meta"]["commit"] for seed in later} == {"190153d"}
     assert all(by_seed[seed]["meta"]["argv"][-2:] == ["--final-depths", "0"] for seed in later)
-    assert f"seed 7 from `ac4524c`, seeds {', '.join(map(str, later))} from `190153d` with `--final-depths 0`" in text
+    assert f"seed 7 from `ac4524c`, {named(later)} from `190153d` with `--final-depths 0`" in text
     (commit,) = {run["meta"]["commit"] for run in novelty}
     assert f"`--algo crar_novelty`, {seeds_named(novelty)}from `{commit}`" in text
     first, second = success
@@ -1689,21 +1699,16 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     summary = load(CRAR_SB3_ENCODER)["algos"]["crar_novelty"]
     assert summary["seeds"] == sorted(novelty)
 
-    def listed(seeds: list[int]) -> str:
-        return ", ".join(map(str, seeds))
-
     finals = {seed: novelty[seed]["final"]["crar_novelty"] for seed in sorted(novelty)}
     learned, failed = [seed for seed in finals if finals[seed] > 0], [seed for seed in finals if not finals[seed]]
     assert (
         f"the option's greedy policy reaches the goal after 100k steps in {len(learned)} of its {len(finals)} seeds "
-        f"({listed(learned)}; in {seeds_named([novelty[seed] for seed in failed])}"
-        "it scores 0.000): final return "
+        f"({listed(learned)}; in {named(failed)} it scores 0.000): final return "
         f"{minigrid(CRAR_SB3_ENCODER, 'crar_novelty').text()} (mean [95 % CI]), "
         f"{mean(CRAR_SB3_ENCODER, 'algos/crar_novelty/final_return_epsilon').text()} with epsilon 0.05" in text
     )
-    solved = [novelty[seed] for seed in finals if finals[seed] >= 0.9]
-    bar = f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(finals)} ({seeds_named(solved)[:-1]})"
-    assert bar in text
+    solved = [seed for seed in finals if finals[seed] >= 0.9]
+    assert f"at least 0.9, the issue's bar for solved, in {len(solved)} of the {len(finals)} ({named(solved)})" in text
     goals = sorted(run["training"]["episodes_reaching_goal"] for run in novelty.values())
     assert f"Their training episodes reached the goal {goals[0]} to {goals[-1]} times per seed" in text
     # the seeds that learn are those with the most goal episodes: every failed seed below every learned one
@@ -1718,10 +1723,8 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
         seed: min((e["timesteps"] for e in novelty[seed]["history"] if e["crar_novelty"] > 0), default=None) for seed in finals
     }
     reached = [steps for steps in first.values() if steps is not None]
-    never = [novelty[seed] for seed, steps in first.items() if steps is None]
-    assert (
-        f"first reached it at {min(reached) // 1000}k to {max(reached) // 1000}k steps (in {seeds_named(never)}never)" in text
-    )
+    never = [seed for seed, steps in first.items() if steps is None]
+    assert f"first reached it at {min(reached) // 1000}k to {max(reached) // 1000}k steps (in {named(never)} never)" in text
     assert not any(run["final"]["crar"] for run in epsilon.values())
     counts = sorted(run["training"]["episodes_reaching_goal"] for run in epsilon.values())
     assert (
@@ -1751,24 +1754,21 @@ def test_the_third_doorkey_check_conclusion_is_its_run_files() -> None:
     )
     depth0 = {seed: novelty[seed]["final_by_depth"]["0"] for seed in finals}
     scores = ", ".join(f"{value:.3f}" for value in depth0.values())
-    assert f"the option's runs score {scores} (seeds {listed(list(depth0))})" in text
+    assert f"the option's runs score {scores} ({named(list(depth0))})" in text
     assert depth0[6] == 0.0 and finals[6] > 0 and "in seed 6 what reaches the goal is CRAR's depth-1 plan" in text
     high_q = [seed for seed, value in depth0.items() if value >= 0.9]
-    assert (
-        f"while in seeds {', '.join(map(str, high_q[:-1]))} and {high_q[-1]} the greedy Q policy alone scores at least 0.9"
-        in text
-    )
+    assert f"while in seeds {listed(high_q[:-1])} and {high_q[-1]} the greedy Q policy alone scores at least 0.9" in text
     reverse = [seed for seed in failed if depth0[seed] > 0]
     assert (
-        f"In {seeds_named([novelty[seed] for seed in reverse])}it is the reverse: the plan scores 0.000 where the "
+        f"In {named(reverse)} it is the reverse: the plan scores 0.000 where the "
         f"greedy Q policy scores {', '.join(f'{depth0[seed]:.3f}' for seed in reverse)}" in text
     )
     scored = [seed for seed in sorted(epsilon) if "final_by_depth" in epsilon[seed]]
     assert all(epsilon[seed]["final_by_depth"] == {"0": 0.0} for seed in scored)
-    unscored = [epsilon[seed] for seed in sorted(epsilon) if seed not in scored]
+    unscored = [seed for seed in sorted(epsilon) if seed not in scored]
     assert (
         "Epsilon-greedy CRAR scores 0.000 at planning depth 0 too, in each of its seeds that scored it "
-        f"(all but {seeds_named(unscored)[:-1]})" in text
+        f"(all but {named(unscored)})" in text
     )
     assert sorted(success) == [0, 1] and not any(run["final"]["crar_novelty"] for run in success.values())
     found, before = ([runs[seed]["training"]["episodes_reaching_goal"] for seed in (0, 1)] for runs in (success, without))
