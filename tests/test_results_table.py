@@ -1827,3 +1827,235 @@ def test_dqn_with_sb3s_encoder_choices_alone_is_its_run_file() -> None:
     assert run["seed"] == 6 and not run["final"]["dqn"] and together[6]["final"]["dqn"] > 0
     goals = run["training"]["episodes_reaching_goal"]
     assert f"did not learn the task in seed 6 either ({run['final']['dqn']:.3f}, {goals} goal episodes; one seed)" in text
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the key maze at 50k gradient steps: what the paragraphs around its table say of the seeds
+
+KEY_MAZE_MEASURES = {"final_score": "in return", "paper_score": "with the paper's protocol", "good_action_rate": "per state"}
+KEY_MAZE_NAMES = {
+    "crar_D0": "D = 0",
+    "crar_D1": "D = 1",
+    "crar_D3": "D = 3",
+    "crar_D6": "D = 6",
+    "model_based_D3": "the model-based planner",
+    "ddqn": "DDQN",
+}
+KEY_MAZE_PLANNERS = ("crar_D1", "crar_D3", "crar_D6")
+KEY_MAZE_BASELINES = ("crar_D0", "ddqn", "model_based_D3")
+
+
+def key_maze_values(policy: str, measure: str, file: str = KEY_MAZE_50K) -> dict[int, float]:
+    """One policy's per-seed values of one measure, by seed."""
+    entry = lookup(file, f"policies/{policy}/{measure}")
+    return dict(zip(entry["seeds"], entry["values"], strict=True))
+
+
+def key_maze_written(value: float, measure: str) -> str:
+    """A key-maze number as the docs write it: returns with 2 decimals, rates with 3, the minus sign."""
+    return written(value, ".3f" if measure == "good_action_rate" else ".2f")
+
+
+def key_maze_relation(policy: str, baseline: str, measure: str) -> str:
+    """
+    How ``policy`` compares with ``baseline`` under ``measure``: the two IQMs, whether their 95 % intervals separate
+    and how the seeds fall ("every seed above every seed", else paired by seed: in how many ``policy`` is higher).
+    """
+    values, other = key_maze_values(policy, measure), key_maze_values(baseline, measure)
+    (low, high), (other_low, other_high) = (lookup(KEY_MAZE_50K, f"policies/{p}/{measure}/iqm_ci") for p in (policy, baseline))
+    first, second = (
+        key_maze_written(lookup(KEY_MAZE_50K, f"policies/{p}/{measure}/iqm"), measure) for p in (policy, baseline)
+    )
+    intervals = "intervals separate" if low > other_high or other_low > high else "intervals overlap"
+    if min(values.values()) > max(other.values()):
+        seeds = "every seed above every seed"
+    elif max(values.values()) < min(other.values()):
+        seeds = "every seed below every seed"
+    else:
+        common = sorted(set(values) & set(other))
+        higher = [seed for seed in common if values[seed] > other[seed]]
+        lower = [seed for seed in common if values[seed] < other[seed]]
+        if len(higher) == len(common):
+            seeds = "higher in each seed"
+        elif len(lower) == len(common):
+            seeds = "lower in each seed"
+        else:
+            seeds = f"higher in {len(higher)} of {len(common)} seeds" + (f", lower in {named(lower)}" if lower else "")
+    return f"{KEY_MAZE_MEASURES[measure]} {first} against {second}, {intervals}, {seeds}"
+
+
+def key_maze_pair(policy: str, baseline: str) -> str:
+    """The docs' bullet for one pair: the relation under each of the three measures."""
+    relations = "; ".join(key_maze_relation(policy, baseline, measure) for measure in KEY_MAZE_MEASURES)
+    return f"{KEY_MAZE_NAMES[policy]} against {KEY_MAZE_NAMES[baseline]}: {relations}"
+
+
+def key_maze_claim() -> str:
+    """What the docs say of the paper's claim at 50k: which pairs separate, and where a seed is not above every seed."""
+    comparisons = lookup(KEY_MAZE_50K, "comparisons")
+    pairs = {(c["measure"], c["policy"], c["baseline"]) for c in comparisons}
+    assert pairs == {(m, p, b) for m in KEY_MAZE_MEASURES for p in KEY_MAZE_PLANNERS for b in KEY_MAZE_BASELINES}
+    separate = [c for c in comparisons if c["separate"] and c["higher"] == c["policy"]]
+    improvement = sorted(c["probability_of_improvement"] for c in comparisons)
+    chance = "1.00 in each pair" if improvement[0] == 1 else f"{improvement[0]:.2f} to {improvement[-1]:.2f}"
+    if len(separate) == len(comparisons):
+        claim = f"it holds under all three measures, every one of the {len(comparisons)} intervals separating"
+    else:
+        overlap = [c for c in comparisons if c not in separate]
+        claim = f"{len(separate)} of the {len(comparisons)} intervals separate; these overlap: " + ", ".join(
+            f"{KEY_MAZE_NAMES[c['policy']]} against {KEY_MAZE_NAMES[c['baseline']]} {KEY_MAZE_MEASURES[c['measure']]}"
+            for c in overlap
+        )
+    exceptions = [
+        f"{KEY_MAZE_NAMES[p]} against {KEY_MAZE_NAMES[b]} {KEY_MAZE_MEASURES[m]}"
+        for m in KEY_MAZE_MEASURES
+        for p in KEY_MAZE_PLANNERS
+        for b in KEY_MAZE_BASELINES
+        if not min(key_maze_values(p, m).values()) > max(key_maze_values(b, m).values())
+    ]
+    seeds = "every seed of D = 1, 3 and 6 scored above every seed of D = 0, DDQN and the model-based planner"
+    seeds += ", under each measure" if not exceptions else ", except " + ", ".join(exceptions)
+    return f"{claim} (probability of improvement {chance}); {seeds}"
+
+
+def key_maze_runs(folder: str, kind: str) -> dict[int, dict[str, Any]]:
+    """The key-maze run files of one folder and kind, by seed."""
+    files = (ROOT / "results" / folder / "runs").glob(f"{kind}_seed*.json")
+    runs = (json.loads(path.read_text()) for path in files)
+    return {run["seed"]: run for run in sorted(runs, key=lambda run: run["seed"])}
+
+
+def percent_range(values: list[float], digits: int = 0) -> str:
+    """ "48–49 %": the smallest and largest of fractions, as rounded percentages."""
+    low, high = (f"{100 * value:.{digits}f}" for value in (min(values), max(values)))
+    return f"{low} %" if low == high else f"{low}–{high} %"
+
+
+def key_maze_commits() -> str:
+    """ "`9c6ee61` (CRAR seeds 0, 1; DDQN seeds 0, 1, 2, 3), ...": the commits the 50k runs were launched from."""
+    launched: dict[str, list[str]] = {}
+    for kind, label in (("crar", "CRAR"), ("ddqn", "DDQN")):
+        by_commit: dict[str, list[int]] = {}
+        for seed, run in key_maze_runs("key_maze_50k", kind).items():
+            by_commit.setdefault(run["meta"]["commit"], []).append(seed)
+        for commit, seeds in by_commit.items():
+            launched.setdefault(commit, []).append(f"{label} {named(seeds)}")
+    order = sorted(
+        launched,
+        key=lambda commit: min(
+            run["meta"]["started"]
+            for kind in ("crar", "ddqn")
+            for run in key_maze_runs("key_maze_50k", kind).values()
+            if run["meta"]["commit"] == commit
+        ),
+    )
+    return ", ".join(f"`{commit}` ({'; '.join(launched[commit])})" for commit in order)
+
+
+def test_the_key_maze_50k_paragraphs_are_its_files() -> None:
+    """Every claim of the 50k key-maze section and of its "In short" paragraph, computed from the summary and the
+    run files: seed counts, commits and run times, the paper's claim, the depth comparisons, the reward model's key
+    detection, DDQN and the model-based planner."""
+    text = docs_text("results.md")
+    crar, ddqn = key_maze_runs("key_maze_50k", "crar"), key_maze_runs("key_maze_50k", "ddqn")
+    assert sorted(crar) == lookup(KEY_MAZE_50K, "policies/crar_D1/seeds")
+    assert sorted(ddqn) == lookup(KEY_MAZE_50K, "policies/ddqn/seeds")
+    counts = f"{len(crar)} seeds of CRAR and {len(ddqn)} of DDQN"
+    assert f"At 50k gradient steps (10 % of the paper's training; {counts})" in text
+    assert f"CRAR has {len(crar)} seeds and DDQN {len(ddqn)} (seeds are added run by run; the paper has 10)" in text
+    assert f"Key maze at 50k gradient steps, {counts}:" in text
+    minutes = {
+        kind: sorted(round(run["meta"]["wall_seconds"] / 60) for run in runs.values())
+        for kind, runs in (("crar", crar), ("ddqn", ddqn))
+    }
+    assert (
+        f"(CRAR {minutes['crar'][0]}–{minutes['crar'][-1]} min a run, DDQN {minutes['ddqn'][0]}–{minutes['ddqn'][-1]} min"
+        in text
+    )
+    assert f"launched from {key_maze_commits()}" in text
+    claim = key_maze_claim()
+    stated = "is that planning with D = 1, 3 and 6 scores above D = 0, DDQN and the pure model-based planner"
+    assert text.count(f"{stated}: {claim}.") == 2  # in the section and in its In-short paragraph
+    for policy, baseline in (
+        ("crar_D1", "crar_D0"),
+        ("crar_D3", "crar_D1"),
+        ("crar_D6", "crar_D3"),
+        ("ddqn", "crar_D0"),
+        ("model_based_D3", "crar_D0"),
+        ("model_based_D3", "ddqn"),
+    ):
+        assert f"- {key_maze_pair(policy, baseline)}." in text
+    deeper = key_maze_relation("crar_D3", "crar_D1", "final_score")
+    deepest = "; ".join(key_maze_relation("crar_D6", "crar_D3", measure) for measure in KEY_MAZE_MEASURES)
+    assert f"D = 3 against D = 1 {deeper}; D = 6 against D = 3 {deepest}" in text
+    detection = [run["diagnostics"]["held_out_mazes"]["key_detection_rate"] for run in crar.values()]
+    alarms = [run["diagnostics"]["held_out_mazes"]["false_key_rate"] for run in crar.values()]
+    before = [run["diagnostics"]["held_out_mazes"]["key_detection_rate"] for run in key_maze_runs("key_maze", "crar").values()]
+    rates = ", ".join(f"{100 * value:.0f} %" for value in detection)
+    assert (
+        f"It predicts ρ > 0.45 on {rates} of the key-taking transitions of held-out mazes ({named(sorted(crar))}; "
+        f"{percent_range(alarms, 1)} false alarms), against {percent_range(before)} at 14k" in text
+    )
+    halved = f"({percent_range(before)}; {percent_range(detection)} at 50k)"
+    assert f"the reward model then detected only half of the key-taking transitions {halved}" in text
+    returns = ", ".join(written(value, ".2f") for value in sorted(key_maze_values("ddqn", "final_score").values()))
+    assert f"over {len(ddqn)} seeds ({returns})" in text
+
+    def iqm_of(policy: str, measure: str, file: str = KEY_MAZE_50K) -> float:
+        return lookup(file, f"policies/{policy}/{measure}/iqm")
+
+    def separate(policy: str, baseline: str, measure: str) -> bool:
+        return "intervals separate" in key_maze_relation(policy, baseline, measure)
+
+    # "So deeper plans score higher up to D = 3, and beyond it these seeds do not settle the order."
+    assert all(
+        separate(deep, shallow, m)
+        for deep, shallow in (("crar_D1", "crar_D0"), ("crar_D3", "crar_D1"))
+        for m in KEY_MAZE_MEASURES
+    )
+    assert all(
+        iqm_of("crar_D1", m) > iqm_of("crar_D0", m) and iqm_of("crar_D3", m) > iqm_of("crar_D1", m) for m in KEY_MAZE_MEASURES
+    )
+    assert not any(separate("crar_D6", "crar_D3", m) for m in KEY_MAZE_MEASURES)
+    assert "So deeper plans score higher up to D = 3, and beyond it these seeds do not settle the order." in text
+    # "DDQN ... level with CRAR's greedy D = 0 in return (overlapping intervals), below every planning depth."
+    assert not separate("ddqn", "crar_D0", "final_score")
+    ddqn_14k = written(iqm_of("ddqn", "final_score", KEY_MAZE_14K), ".2f")
+    ddqn_50k = iqm(KEY_MAZE_50K, "policies/ddqn/final_score").text()
+    assert (
+        f"DDQN, at {ddqn_14k} after 14k steps, reaches {ddqn_50k} at 50k: level with CRAR's greedy D = 0 in return "
+        "(overlapping intervals), below every planning depth." in text
+    )
+    assert f"its held-out return went from {ddqn_14k} at 14k to {ddqn_50k} at 50k" in text
+    # "In return D = 3 and D = 6 score above 0"; D = 6, below D = 0 at 14k, "is now above it"
+    assert iqm_of("crar_D3", "final_score") > 0 and iqm_of("crar_D6", "final_score") > 0
+    assert "In return D = 3 and D = 6 score above 0" in text
+    assert iqm_of("crar_D6", "final_score", KEY_MAZE_14K) < iqm_of("crar_D0", "final_score", KEY_MAZE_14K)
+    assert all(iqm_of("crar_D6", m) > iqm_of("crar_D0", m) for m in KEY_MAZE_MEASURES)
+    assert "which likely explains why D = 6, below D = 0 at 14k (overlapping intervals), is now above it" in text
+
+
+def test_the_key_maze_code_check_is_its_run_files() -> None:
+    """Seed 5's short check from 30f38c7 and from 81a5b5a: DDQN's records are equal but for their meta, CRAR's
+    differ, as the docs say; and the 50k runs from seed 5 on were launched from 30f38c7."""
+    text = docs_text("results.md")
+    old, new = (
+        {kind: key_maze_runs(f"key_maze_50k_code_check/{commit}", kind)[5] for kind in ("crar", "ddqn")}
+        for commit in ("30f38c7", "81a5b5a")
+    )
+    assert {run["meta"]["commit"] for run in old.values()} == {"30f38c7"}
+    assert {run["meta"]["commit"] for run in new.values()} == {"81a5b5a"}
+
+    def but_meta(run: dict[str, Any]) -> dict[str, Any]:
+        return {key: value for key, value in run.items() if key != "meta"}
+
+    assert but_meta(old["ddqn"]) == but_meta(new["ddqn"]) and but_meta(old["crar"]) != but_meta(new["crar"])
+    assert old["crar"]["settings"]["gradient_steps"] == 400 and old["crar"]["settings"]["transitions"] == 3000
+    assert old["crar"]["settings"]["final_mazes"] == 4
+    planner = [written(run["final"]["model_based_D3"], ".2f") for run in (old["crar"], new["crar"])]
+    reward = [written(run["diagnostics"]["held_out_mazes"]["reward_on_key"], ".4f") for run in (old["crar"], new["crar"])]
+    assert f"the model-based planner's return on the 4 mazes is {planner[0]} against {planner[1]}" in text
+    assert f"key-taking transitions of held-out mazes {reward[0]} against {reward[1]}" in text
+    later = [run for kind in ("crar", "ddqn") for seed, run in key_maze_runs("key_maze_50k", kind).items() if seed >= 5]
+    assert all(run["meta"]["commit"] == "30f38c7" for run in later)
+    assert "The seeds from 5 on ran from `30f38c7` too" in text
