@@ -2059,3 +2059,12 @@ def test_the_key_maze_code_check_is_its_run_files() -> None:
     later = [run for kind in ("crar", "ddqn") for seed, run in key_maze_runs("key_maze_50k", kind).items() if seed >= 5]
     assert all(run["meta"]["commit"] == "30f38c7" for run in later)
     assert "The seeds from 5 on ran from `30f38c7` too" in text
+
+
+def test_the_key_maze_14k_set_is_said_to_mix_code_versions() -> None:
+    runs = [run for kind in ("crar", "ddqn") for run in key_maze_runs("key_maze", kind).values()]
+    commits = {run["meta"]["commit"].removesuffix("+dirty") for run in runs}
+    dirty = sum(run["meta"]["commit"].endswith("+dirty") for run in runs)
+    text = docs_text("results.md")
+    assert f"The runs were launched from {len(commits)} commits, {dirty} of the runs with uncommitted changes" in text
+    assert "so this 14k set mixes code versions; the 50k set does not" in text
