@@ -241,7 +241,9 @@ class CRARCnnEncoder(BaseFeaturesExtractor):
             out_shape = (latent_channels, *trunk_shape[1:])
             head = nn.Conv2d(trunk_shape[0], latent_channels, 1)
             try:  # the structured reward, discount and Q heads reduce the abstract state further
-                _conv_output_shape(conv_stack(latent_channels, HEAD_CONVS), out_shape)
+                with th.random.fork_rng(devices=[]):  # the probe's weights: the seeded networks' do not depend on it
+                    probe = conv_stack(latent_channels, HEAD_CONVS)
+                _conv_output_shape(probe, out_shape)
             except RuntimeError as error:
                 raise ValueError(
                     f"observation_space: images of shape {shape} give a {out_shape[1]}x{out_shape[2]} structured "

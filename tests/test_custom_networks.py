@@ -16,7 +16,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from torch import nn
 
 from sb3_crar import CRAR, losses
-from sb3_crar.networks import DEFAULT_NET_ARCH, CRARCnnEncoder, CRARMlpEncoder, parse_net_arch
+from sb3_crar.networks import DEFAULT_NET_ARCH, ENCODER_CONVS, CRARCnnEncoder, CRARMlpEncoder, conv_stack, parse_net_arch
 from sb3_crar.offline import collect_random_transitions
 
 TINY = dict(buffer_size=300, learning_starts=250, batch_size=8, target_update_interval=20)
@@ -399,3 +399,19 @@ def test_decoder_gives_observations_and_learns_to_reconstruct(
     # decoder=True alone builds the decoder, which the loss weights leave untrained
     untrained = make_crar(policy, env_id, policy_kwargs=dict(decoder=True), buffer_size=10)
     assert untrained.policy.decoder_net is not None and "reconstruction" not in untrained._active_terms()
+
+
+def test_the_structured_encoders_size_check_draws_no_random_numbers() -> None:
+    """The check that a structured abstract state is large enough for the heads builds a probe network; its weights
+    come from a forked generator, so the seeded initial weights of the networks built after the encoder do not
+    depend on the check (from de23014 until the fix they did: a run's numbers changed with it)."""
+    space = spaces.Box(0, 255, (1, 32, 32), np.uint8)
+    th.manual_seed(0)
+    encoder = CRARCnnEncoder(space, latent_channels=3)
+    after_encoder = th.rand(4)
+    th.manual_seed(0)
+    trunk = conv_stack(1, ENCODER_CONVS, patch_first=True)
+    head = nn.Conv2d(32, 3, 1)  # from the trunk's last 32 channels to the 3 latent channels
+    assert th.equal(th.rand(4), after_encoder)
+    assert all(th.equal(a, b) for a, b in zip(encoder.trunk.parameters(), trunk.parameters(), strict=True))
+    assert th.equal(encoder.head.weight, head.weight)

@@ -628,16 +628,17 @@ def test_minigrid_zoo_ppo_refuses_the_flags_it_does_not_take(tmp_path):
         ),
     ],
 )
-def test_minigrid_refuses_an_encoder_it_cannot_build(tmp_path, args, message):
+def test_minigrid_refuses_an_encoder_it_cannot_build(tmp_path, monkeypatch, capsys, args, message):
+    """The example's own main() in the test's process (a subprocess per case spent seconds importing); the refusal
+    of a command line is shown end to end, in a subprocess, by the test above."""
     pytest.importorskip("minigrid")
-    completed = subprocess.run(  # a temporary --output-dir: were the refusal lost, no committed run file is overwritten
-        [sys.executable, "-m", "examples.minigrid", *args, "--timesteps", "8", "--output-dir", str(tmp_path)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert completed.returncode == 2 and message in completed.stderr
+    from examples import minigrid
+
+    # a temporary --output-dir: were the refusal lost, no committed run file is overwritten
+    monkeypatch.setattr(sys, "argv", ["minigrid.py", *args, "--timesteps", "8", "--output-dir", str(tmp_path)])
+    with pytest.raises(SystemExit) as exited:
+        minigrid.main()
+    assert exited.value.code == 2 and message in capsys.readouterr().err
 
 
 @pytest.mark.slow
