@@ -414,4 +414,4 @@ def test_the_structured_encoders_size_check_draws_no_random_numbers() -> None:
     head = nn.Conv2d(32, 3, 1)  # from the trunk's last 32 channels to the 3 latent channels
     assert th.equal(th.rand(4), after_encoder)
     assert all(th.equal(a, b) for a, b in zip(encoder.trunk.parameters(), trunk.parameters(), strict=True))
-    assert th.equal(encoder.head.weight, head.weight)
+    assert all(th.equal(a, b) for a, b in zip(encoder.head.parameters(), head.parameters(), strict=True))

@@ -2036,8 +2036,9 @@ def test_the_key_maze_50k_paragraphs_are_its_files() -> None:
 
 
 def test_the_key_maze_code_check_is_its_run_files() -> None:
-    """Seed 5's short check from 30f38c7 and from 81a5b5a: DDQN's records are equal but for their meta, CRAR's
-    differ, as the docs say; and the 50k runs from seed 5 on were launched from 30f38c7."""
+    """Seed 5's short check: from 30f38c7 and from 81a5b5a DDQN's records are equal but for their meta and CRAR's
+    differ; de23014 already gives CRAR's later record; with its fix (89c141f) CRAR repeats every score of 30f38c7;
+    as the docs say. And the 50k runs from seed 5 on were launched from 30f38c7."""
     text = docs_text("results.md")
     old, new = (
         {kind: key_maze_runs(f"key_maze_50k_code_check/{commit}", kind)[5] for kind in ("crar", "ddqn")}
@@ -2056,6 +2057,31 @@ def test_the_key_maze_code_check_is_its_run_files() -> None:
     reward = [written(run["diagnostics"]["held_out_mazes"]["reward_on_key"], ".4f") for run in (old["crar"], new["crar"])]
     assert f"the model-based planner's return on the 4 mazes is {planner[0]} against {planner[1]}" in text
     assert f"key-taking transitions of held-out mazes {reward[0]} against {reward[1]}" in text
+    # the first commit after 30f38c7 that touches the run's code gives CRAR the later record; with the fix, the scores
+    # are those of 30f38c7 and only the predicted rewards differ, from the fifth decimal
+    shifted = key_maze_runs("key_maze_50k_code_check/de23014", "crar")[5]
+    assert shifted["meta"]["commit"] == "de23014" and shifted["final"] == new["crar"]["final"] != old["crar"]["final"]
+    assert f"first of them, `de23014`, already gives CRAR's other record ({planner[1]})" in text
+    fixed = {kind: key_maze_runs("key_maze_50k_code_check/89c141f", kind)[5] for kind in ("crar", "ddqn")}
+    assert {run["meta"]["commit"] for run in fixed.values()} == {"89c141f"}
+    assert but_meta(fixed["ddqn"]) == but_meta(old["ddqn"])
+    assert fixed["crar"]["final"] == old["crar"]["final"] and fixed["crar"]["history"] == old["crar"]["history"]
+    for mazes in ("training_mazes", "held_out_mazes"):
+        first, again = old["crar"]["diagnostics"][mazes], fixed["crar"]["diagnostics"][mazes]
+        assert {key for key in first if first[key] != again[key]} == {"reward_on_key", "reward_elsewhere"}
+        assert all(math.isclose(first[key], again[key], rel_tol=1e-3) for key in ("reward_on_key", "reward_elsewhere"))
+    on_key = [written(run["diagnostics"]["held_out_mazes"]["reward_on_key"], ".6f") for run in (fixed["crar"], old["crar"])]
+    assert f"the model-based planner's {planner[0]} too" in text
+    assert f"differ from the fifth decimal ({on_key[0]} against {on_key[1]} on the key-taking transitions" in text
+    paths = ["sb3_crar", "envs", *(f"examples/{name}.py" for name in ("key_maze", "key_maze_diagnostics", "common", "agents"))]
+    paths += ["examples/cli.py", "examples/records.py"]
+    listed_commits = subprocess.run(
+        ["git", "rev-list", "--reverse", "30f38c7..81a5b5a", "--", *paths], cwd=ROOT, capture_output=True, text=True
+    )
+    if listed_commits.returncode == 0:  # with the repository's history
+        commits = listed_commits.stdout.split()
+        assert commits[0].startswith("de23014")
+        assert f"over the {len(commits)} commits between them that touch the code a run imports" in text
     later = [run for kind in ("crar", "ddqn") for seed, run in key_maze_runs("key_maze_50k", kind).items() if seed >= 5]
     assert all(run["meta"]["commit"] == "30f38c7" for run in later)
     assert "The seeds from 5 on ran from `30f38c7` too" in text
@@ -2068,3 +2094,24 @@ def test_the_key_maze_14k_set_is_said_to_mix_code_versions() -> None:
     text = docs_text("results.md")
     assert f"The runs were launched from {len(commits)} commits, {dirty} of the runs with uncommitted changes" in text
     assert "so this 14k set mixes code versions; the 50k set does not" in text
+
+
+def is_ancestor(first: str, second: str) -> bool | None:
+    """Whether commit ``first`` is an ancestor of (or is) ``second``; None without the repository's history."""
+    completed = subprocess.run(["git", "merge-base", "--is-ancestor", first, second], cwd=ROOT, capture_output=True)
+    return {0: True, 1: False}.get(completed.returncode)
+
+
+def test_the_transfer_set_is_said_to_be_two_code_versions() -> None:
+    """Transfer seeds 3 and 4 ran from a commit after de23014 (the probe that shifted the seeded initial weights),
+    seeds 0 to 2 from commits before it, as the docs say."""
+    runs = {seed: load(f"results/transfer/runs/transfer_seed{seed}.json") for seed in range(5)}
+    before, after = [runs[seed]["commit"] for seed in (0, 1, 2)], [runs[seed]["commit"] for seed in (3, 4)]
+    assert after == ["48edf2f", "48edf2f"]
+    found = [is_ancestor("de23014", commit) for commit in before + after]
+    if None in found:
+        pytest.skip("needs the repository's history")
+    assert found == [False, False, False, True, True]
+    assert {runs[seed]["machine"]["cpu"] for seed in (3, 4)} == {"AMD EPYC"}
+    assert {runs[seed]["machine"]["cpu"] for seed in (0, 1, 2)} == {"Intel(R) Xeon(R) Processor"}
+    assert "So these 5 seeds are two code versions on two CPU models" in docs_text("results.md")
