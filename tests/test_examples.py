@@ -634,7 +634,12 @@ def test_minigrid_refuses_an_encoder_it_cannot_build(tmp_path, monkeypatch, caps
     pytest.importorskip("minigrid")
     from examples import minigrid
 
-    # a temporary --output-dir: were the refusal lost, no committed run file is overwritten
+    def not_reached(*args, **kwargs):
+        raise AssertionError("the command line was not refused before the run")
+
+    # were the refusal lost, nothing trains in this process nor changes its torch threads
+    monkeypatch.setattr(minigrid, "set_threads", not_reached)
+    monkeypatch.setattr(minigrid, "run", not_reached)
     monkeypatch.setattr(sys, "argv", ["minigrid.py", *args, "--timesteps", "8", "--output-dir", str(tmp_path)])
     with pytest.raises(SystemExit) as exited:
         minigrid.main()

@@ -1873,14 +1873,17 @@ def key_maze_relation(policy: str, baseline: str, measure: str) -> str:
         seeds = "every seed below every seed"
     else:
         common = sorted(set(values) & set(other))
+        assert common, f"{policy} and {baseline} have no seed in common"
+        both = f"{len(common)} seeds" if set(values) == set(other) else f"{len(common)} seeds both ran"
         higher = [seed for seed in common if values[seed] > other[seed]]
         lower = [seed for seed in common if values[seed] < other[seed]]
-        if len(higher) == len(common):
-            seeds = "higher in each seed"
-        elif len(lower) == len(common):
-            seeds = "lower in each seed"
+        level = [seed for seed in common if values[seed] == other[seed]]
+        if len(higher) == len(common) or len(lower) == len(common):
+            seeds = f"{'higher' if higher else 'lower'} in each of the {both}"
         else:
-            seeds = f"higher in {len(higher)} of {len(common)} seeds" + (f", lower in {named(lower)}" if lower else "")
+            seeds = f"higher in {len(higher)} of the {both}"
+            seeds += f", lower in {named(lower)}" if lower else ""
+            seeds += f", level in {named(level)}" if level else ""
     return f"{KEY_MAZE_MEASURES[measure]} {first} against {second}, {intervals}, {seeds}"
 
 
@@ -1896,16 +1899,25 @@ def key_maze_claim() -> str:
     pairs = {(c["measure"], c["policy"], c["baseline"]) for c in comparisons}
     assert pairs == {(m, p, b) for m in KEY_MAZE_MEASURES for p in KEY_MAZE_PLANNERS for b in KEY_MAZE_BASELINES}
     separate = [c for c in comparisons if c["separate"] and c["higher"] == c["policy"]]
-    improvement = sorted(c["probability_of_improvement"] for c in comparisons)
-    chance = "1.00 in each pair" if improvement[0] == 1 else f"{improvement[0]:.2f} to {improvement[-1]:.2f}"
-    if len(separate) == len(comparisons):
-        claim = f"it holds under all three measures, every one of the {len(comparisons)} intervals separating"
-    else:
-        overlap = [c for c in comparisons if c not in separate]
-        claim = f"{len(separate)} of the {len(comparisons)} intervals separate; these overlap: " + ", ".join(
+    reversed_ = [c for c in comparisons if c["separate"] and c["higher"] == c["baseline"]]
+    improvement = sorted(f"{c['probability_of_improvement']:.2f}" for c in comparisons)
+    chance = (
+        f"{improvement[0]} in each pair" if improvement[0] == improvement[-1] else f"{improvement[0]} to {improvement[-1]}"
+    )
+
+    def named_pairs(chosen: list[dict[str, Any]]) -> str:
+        return ", ".join(
             f"{KEY_MAZE_NAMES[c['policy']]} against {KEY_MAZE_NAMES[c['baseline']]} {KEY_MAZE_MEASURES[c['measure']]}"
-            for c in overlap
+            for c in chosen
         )
+
+    if len(separate) == len(comparisons):
+        claim = f"it holds under all three measures, the intervals separating in each of the {len(comparisons)} pairs"
+    else:
+        overlap = [c for c in comparisons if not c["separate"]]
+        claim = f"the intervals separate in {len(separate)} of the {len(comparisons)} pairs"
+        claim += f"; they overlap in {named_pairs(overlap)}" if overlap else ""
+        claim += f"; the baseline's is above in {named_pairs(reversed_)}" if reversed_ else ""
     exceptions = [
         f"{KEY_MAZE_NAMES[p]} against {KEY_MAZE_NAMES[b]} {KEY_MAZE_MEASURES[m]}"
         for m in KEY_MAZE_MEASURES
@@ -1929,6 +1941,12 @@ def percent_range(values: list[float], digits: int = 0) -> str:
     """ "48–49 %": the smallest and largest of fractions, as rounded percentages."""
     low, high = (f"{100 * value:.{digits}f}" for value in (min(values), max(values)))
     return f"{low} %" if low == high else f"{low}–{high} %"
+
+
+def minutes_span(runs: dict[int, dict[str, Any]]) -> str:
+    """ "67–113": the shortest and longest wall time of runs, in minutes."""
+    minutes = sorted(round(run["meta"]["wall_seconds"] / 60) for run in runs.values())
+    return f"{minutes[0]}" if minutes[0] == minutes[-1] else f"{minutes[0]}–{minutes[-1]}"
 
 
 def key_maze_commits() -> str:
@@ -1964,14 +1982,7 @@ def test_the_key_maze_50k_paragraphs_are_its_files() -> None:
     assert f"At 50k gradient steps (10 % of the paper's training; {counts})" in text
     assert f"CRAR has {len(crar)} seeds and DDQN {len(ddqn)} (seeds are added run by run; the paper has 10)" in text
     assert f"Key maze at 50k gradient steps, {counts}:" in text
-    minutes = {
-        kind: sorted(round(run["meta"]["wall_seconds"] / 60) for run in runs.values())
-        for kind, runs in (("crar", crar), ("ddqn", ddqn))
-    }
-    assert (
-        f"(CRAR {minutes['crar'][0]}–{minutes['crar'][-1]} min a run, DDQN {minutes['ddqn'][0]}–{minutes['ddqn'][-1]} min"
-        in text
-    )
+    assert f"(CRAR {minutes_span(crar)} min a run, DDQN {minutes_span(ddqn)} min" in text
     assert f"launched from {key_maze_commits()}" in text
     claim = key_maze_claim()
     stated = "is that planning with D = 1, 3 and 6 scores above D = 0, DDQN and the pure model-based planner"
@@ -2018,13 +2029,15 @@ def test_the_key_maze_50k_paragraphs_are_its_files() -> None:
     )
     assert not any(separate("crar_D6", "crar_D3", m) for m in KEY_MAZE_MEASURES)
     assert "So deeper plans score higher up to D = 3, and beyond it these seeds do not settle the order." in text
-    # "DDQN ... level with CRAR's greedy D = 0 in return (overlapping intervals), below every planning depth."
+    # DDQN's interval overlaps that of CRAR's greedy D = 0 in return; it is below every planning depth
     assert not separate("ddqn", "crar_D0", "final_score")
+    below = [c for c in lookup(KEY_MAZE_50K, "comparisons") if c["baseline"] == "ddqn"]
+    assert all(c["separate"] and c["higher"] == c["policy"] for c in below)
     ddqn_14k = written(iqm_of("ddqn", "final_score", KEY_MAZE_14K), ".2f")
     ddqn_50k = iqm(KEY_MAZE_50K, "policies/ddqn/final_score").text()
     assert (
-        f"DDQN, at {ddqn_14k} after 14k steps, reaches {ddqn_50k} at 50k: level with CRAR's greedy D = 0 in return "
-        "(overlapping intervals), below every planning depth." in text
+        f"DDQN, at {ddqn_14k} after 14k steps, reaches {ddqn_50k} at 50k: its interval overlaps that of CRAR's greedy "
+        "D = 0 in return, and it is below every planning depth." in text
     )
     assert f"its held-out return went from {ddqn_14k} at 14k to {ddqn_50k} at 50k" in text
     # "In return D = 3 and D = 6 score above 0"; D = 6, below D = 0 at 14k, "is now above it"
@@ -2088,6 +2101,7 @@ def test_the_key_maze_code_check_is_its_run_files() -> None:
 
 
 def test_the_key_maze_14k_set_is_said_to_mix_code_versions() -> None:
+    """The 14k key-maze runs came from several commits, some with uncommitted changes, as the docs say."""
     runs = [run for kind in ("crar", "ddqn") for run in key_maze_runs("key_maze", kind).values()]
     commits = {run["meta"]["commit"].removesuffix("+dirty") for run in runs}
     dirty = sum(run["meta"]["commit"].endswith("+dirty") for run in runs)
