@@ -1856,17 +1856,22 @@ def key_maze_written(value: float, measure: str) -> str:
     return written(value, ".3f" if measure == "good_action_rate" else ".2f")
 
 
+def key_maze_separate(policy: str, baseline: str, measure: str) -> bool:
+    """Whether the 95 % intervals of the two policies' IQMs under ``measure`` separate (either one above)."""
+    (low, high), (other_low, other_high) = (lookup(KEY_MAZE_50K, f"policies/{p}/{measure}/iqm_ci") for p in (policy, baseline))
+    return low > other_high or other_low > high
+
+
 def key_maze_relation(policy: str, baseline: str, measure: str) -> str:
     """
     How ``policy`` compares with ``baseline`` under ``measure``: the two IQMs, whether their 95 % intervals separate
     and how the seeds fall ("every seed above every seed", else paired by seed: in how many ``policy`` is higher).
     """
     values, other = key_maze_values(policy, measure), key_maze_values(baseline, measure)
-    (low, high), (other_low, other_high) = (lookup(KEY_MAZE_50K, f"policies/{p}/{measure}/iqm_ci") for p in (policy, baseline))
     first, second = (
         key_maze_written(lookup(KEY_MAZE_50K, f"policies/{p}/{measure}/iqm"), measure) for p in (policy, baseline)
     )
-    intervals = "intervals separate" if low > other_high or other_low > high else "intervals overlap"
+    intervals = "intervals separate" if key_maze_separate(policy, baseline, measure) else "intervals overlap"
     if min(values.values()) > max(other.values()):
         seeds = "every seed above every seed"
     elif max(values.values()) < min(other.values()):
@@ -1952,21 +1957,16 @@ def minutes_span(runs: dict[int, dict[str, Any]]) -> str:
 def key_maze_commits() -> str:
     """ "`9c6ee61` (CRAR seeds 0, 1; DDQN seeds 0, 1, 2, 3), ...": the commits the 50k runs were launched from."""
     launched: dict[str, list[str]] = {}
+    first_start: dict[str, str] = {}
     for kind, label in (("crar", "CRAR"), ("ddqn", "DDQN")):
         by_commit: dict[str, list[int]] = {}
         for seed, run in key_maze_runs("key_maze_50k", kind).items():
-            by_commit.setdefault(run["meta"]["commit"], []).append(seed)
+            commit = run["meta"]["commit"]
+            by_commit.setdefault(commit, []).append(seed)
+            first_start[commit] = min(first_start.get(commit, run["meta"]["started"]), run["meta"]["started"])
         for commit, seeds in by_commit.items():
             launched.setdefault(commit, []).append(f"{label} {named(seeds)}")
-    order = sorted(
-        launched,
-        key=lambda commit: min(
-            run["meta"]["started"]
-            for kind in ("crar", "ddqn")
-            for run in key_maze_runs("key_maze_50k", kind).values()
-            if run["meta"]["commit"] == commit
-        ),
-    )
+    order = sorted(launched, key=first_start.__getitem__)
     return ", ".join(f"`{commit}` ({'; '.join(launched[commit])})" for commit in order)
 
 
@@ -2015,22 +2015,19 @@ def test_the_key_maze_50k_paragraphs_are_its_files() -> None:
     def iqm_of(policy: str, measure: str, file: str = KEY_MAZE_50K) -> float:
         return lookup(file, f"policies/{policy}/{measure}/iqm")
 
-    def separate(policy: str, baseline: str, measure: str) -> bool:
-        return "intervals separate" in key_maze_relation(policy, baseline, measure)
-
     # "So deeper plans score higher up to D = 3, and beyond it these seeds do not settle the order."
     assert all(
-        separate(deep, shallow, m)
+        key_maze_separate(deep, shallow, m)
         for deep, shallow in (("crar_D1", "crar_D0"), ("crar_D3", "crar_D1"))
         for m in KEY_MAZE_MEASURES
     )
     assert all(
         iqm_of("crar_D1", m) > iqm_of("crar_D0", m) and iqm_of("crar_D3", m) > iqm_of("crar_D1", m) for m in KEY_MAZE_MEASURES
     )
-    assert not any(separate("crar_D6", "crar_D3", m) for m in KEY_MAZE_MEASURES)
+    assert not any(key_maze_separate("crar_D6", "crar_D3", m) for m in KEY_MAZE_MEASURES)
     assert "So deeper plans score higher up to D = 3, and beyond it these seeds do not settle the order." in text
     # DDQN's interval overlaps that of CRAR's greedy D = 0 in return; it is below every planning depth
-    assert not separate("ddqn", "crar_D0", "final_score")
+    assert not key_maze_separate("ddqn", "crar_D0", "final_score")
     below = [c for c in lookup(KEY_MAZE_50K, "comparisons") if c["baseline"] == "ddqn"]
     assert all(c["separate"] and c["higher"] == c["policy"] for c in below)
     ddqn_14k = written(iqm_of("ddqn", "final_score", KEY_MAZE_14K), ".2f")
